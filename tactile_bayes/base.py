@@ -1,0 +1,164 @@
+"""The one interface every filter in the library shares.
+
+A filter tracks ``B`` independent beliefs over the pixels of an ``H x W`` depth image. Whatever its
+internal representation (a histogram, particles, a Gaussian), it renders its belief as a ``(B, H, W)``
+grid, so one set of metrics, plots and agents serves them all.
+
+Observation models are any module or callable ``(observation, action, image) -> (B, H, W)``
+log-likelihood. A model that also defines ``encode_image(image)`` has that called once per
+``reset``; its result replaces ``image`` as the third argument of every update, so per-episode image
+work (a U-Net over the depth image) is never repeated per step.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+
+from ._checks import check_action, check_image, check_log_likelihood
+
+
+@runtime_checkable
+class ObservationModel(Protocol):
+    """``f_O(o_t, a_t, I)``: log p(o_t | s_t, a_t, I) for every pixel s_t, shape ``(B, H, W)``."""
+
+    def __call__(self, observation: Any, action: torch.Tensor, image: Any) -> torch.Tensor: ...
+
+
+def encode_for(observation_model: Callable, image: torch.Tensor) -> Any:
+    """What the observation model receives as its image argument for a whole episode."""
+    encode = getattr(observation_model, "encode_image", None)
+    return encode(image) if callable(encode) else image
+
+
+class DegenerateLikelihoodError(ValueError):
+    """An update whose likelihood gives zero probability to every cell the belief allows."""
+
+    def __init__(self, indices: list[int]):
+        self.indices = indices
+        super().__init__(
+            f"filter(s) {indices}: the likelihood is -inf (probability 0) at every cell with nonzero "
+            "predicted belief, so the posterior is undefined. Check the observation model, or build the "
+            "filter with on_degenerate='reset' to restart such filters from their prior."
+        )
+
+
+class Filter(abc.ABC):
+    """Shared interface: ``reset / predict / update / step / belief / log_belief / map_estimate / entropy``.
+
+    Subclasses implement :meth:`reset`, :meth:`predict`, :meth:`update` and :attr:`log_belief`.
+    """
+
+    observation_model: Callable
+    image: torch.Tensor | None = None
+    image_encoding: Any = None
+
+    # -- to implement ---------------------------------------------------------------------------
+    @abc.abstractmethod
+    def reset(self, image: torch.Tensor, prior: torch.Tensor | None = None) -> Filter:
+        """Start ``B`` beliefs on images ``(B, H, W)``; ``prior`` ``(B, H, W)`` or uniform."""
+
+    @abc.abstractmethod
+    def predict(self, action: torch.Tensor) -> Filter:
+        """Motion update with ``action`` ``(B,)`` in 0..3."""
+
+    @abc.abstractmethod
+    def update(self, observation: Any, action: torch.Tensor) -> Filter:
+        """Measurement update with ``observation`` taken after moving with ``action``."""
+
+    @property
+    @abc.abstractmethod
+    def log_belief(self) -> torch.Tensor:
+        """``(B, H, W)`` log-probabilities rendered on the pixel grid (``-inf`` where the probability is 0)."""
+
+    # -- shared -----------------------------------------------------------------------------------
+    def step(self, observation: Any, action: torch.Tensor) -> Filter:
+        """``bel_t = eta * f_O(o_t, a_t, I) * f_T(bel_{t-1}, a_t)``: :meth:`predict` then :meth:`update`."""
+        self.predict(action)
+        return self.update(observation, action)
+
+    @property
+    def batch_size(self) -> int:
+        self._require_reset()
+        return self.image.shape[0]
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        self._require_reset()
+        return tuple(self.image.shape[1:])
+
+    @property
+    def belief(self) -> torch.Tensor:
+        """``(B, H, W)`` probabilities, each filter's summing to 1; always finite."""
+        return self.log_belief.exp()
+
+    def map_estimate(self) -> torch.Tensor:
+        """``(B, 2)`` long: the ``(row, col)`` of the most probable cell (first one on ties)."""
+        lb = self.log_belief
+        flat = lb.flatten(1).argmax(dim=1)
+        w = lb.shape[-1]
+        return torch.stack([flat // w, flat % w], dim=1)
+
+    def entropy(self) -> torch.Tensor:
+        """``(B,)`` Shannon entropy in nats of the gridded belief, ``-sum_s b(s) log b(s)`` (0 log 0 = 0)."""
+        lb = self.log_belief
+        p = lb.exp()
+        return -(p * torch.where(p > 0, lb, torch.zeros_like(lb))).flatten(1).sum(dim=1)
+
+    # -- helpers for subclasses -------------------------------------------------------------------
+    def _require_reset(self) -> None:
+        if self.image is None:
+            raise RuntimeError(f"{type(self).__name__}: call reset(image) before using the filter")
+
+    def _begin_episode(self, image) -> torch.Tensor:
+        image = check_image(image)
+        self.image = image
+        self.image_encoding = encode_for(self.observation_model, image)
+        return image
+
+    def _check_action(self, action) -> torch.Tensor:
+        self._require_reset()
+        return check_action(action, self.batch_size, device=self.image.device)
+
+    def _log_likelihood(self, observation: Any, action: torch.Tensor) -> torch.Tensor:
+        """Evaluate the observation model and validate its output, ``(B, H, W)``."""
+        action = self._check_action(action)
+        loglik = self.observation_model(observation, action, self.image_encoding)
+        return check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
+
+
+def normalise_log(log_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log p - logsumexp(log p)`` per filter over the grid, and the log normaliser ``(B,)``.
+
+    The maximum is subtracted first so the normalised values are computed at small magnitude: with
+    log-likelihoods in the thousands, a single ``log p - logsumexp`` loses ~1e-5 of mass to float32
+    rounding. A filter whose every cell is ``-inf`` has ``logsumexp = -inf`` and is left for the caller to
+    handle (its values come back unchanged, not NaN).
+    """
+    flat = log_p.flatten(1)
+    peak = flat.amax(dim=1)
+    peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    shifted = log_p - peak[:, None, None]
+    log_z_rel = torch.logsumexp(shifted.flatten(1), dim=1)
+    safe = torch.where(torch.isfinite(log_z_rel), log_z_rel, torch.zeros_like(log_z_rel))
+    return shifted - safe[:, None, None], log_z_rel + peak
+
+
+def check_prior(prior, image: torch.Tensor) -> torch.Tensor:
+    """A prior ``(B, H, W)`` of nonnegative finite values with positive mass; returned as log-probabilities."""
+    from ._checks import as_tensor, check_finite, check_float, check_shape
+
+    p = as_tensor(prior, "prior", device=image.device)
+    check_float(p, "prior")
+    check_shape(p, "prior", tuple(image.shape), f"(B, H, W) = {tuple(image.shape)} like the image")
+    check_finite(p, "prior")
+    if (p < 0).any():
+        raise ValueError("prior: expected nonnegative probabilities, found negative values")
+    mass = p.flatten(1).sum(dim=1)
+    if (mass <= 0).any():
+        raise ValueError(f"prior: filter(s) {(mass <= 0).nonzero().flatten().tolist()} have zero total mass")
+    p = p.to(image.dtype) / mass.to(image.dtype)[:, None, None]
+    return p.log()

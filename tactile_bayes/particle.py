@@ -1,0 +1,495 @@
+"""A batched particle filter on the pixel grid: the sampling comparator to the histogram filter.
+
+``B`` independent filters of ``N`` particles each. A particle is a continuous position ``(row, col)``
+in pixel units; pixel centres sit at integer coordinates, so cell ``(i, j)`` is the square
+``[i - 1/2, i + 1/2) x [j - 1/2, j + 1/2)`` and the grid spans ``[-1/2, H - 1/2) x [-1/2, W - 1/2)``.
+Each filter carries normalised log-weights ``log w`` ``(B, N)``:
+
+    predict:   x_i <- move(x_i, a_i) + eps_i,   eps_i ~ N(0, motion_noise^2 I)
+    update:    log w_i <- log w_i + log L(x_i) - logsumexp_j (log w_j + log L(x_j))
+    resample:  when ESS / N < ess_threshold,   ESS = 1 / sum_i w_i^2
+
+where ``L`` is the observation model's likelihood map, bilinearly interpolated between pixel centres.
+Every random draw comes from one ``torch.Generator``, so the same seed gives bit-identical particles on
+the CPU. The resampling schemes are public functions, batched over filters with no loop over
+particles.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import torch
+
+from ._checks import as_tensor, check_finite, check_float, check_shape
+from .actions import NUM_MOVES, move_deltas
+from .base import DegenerateLikelihoodError, Filter, check_prior
+
+# ---------------------------------------------------------------------------------------------------------
+# Resampling: each takes log-weights (B, N) (or (N,)), not necessarily normalised, and returns the
+# indices (B, N) (or (N,)) of the particles that survive, the number of copies of particle i having
+# expectation N w_i under every scheme.
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _uniform(shape: tuple[int, ...], generator: torch.Generator | None, device) -> torch.Tensor:
+    """U[0, 1) float64 of ``shape``, drawn on the generator's device and moved to ``device``.
+
+    Drawing where the generator lives lets one CPU generator drive a CUDA filter (same numbers as on
+    the CPU), instead of failing on a device mismatch.
+    """
+    gen_device = generator.device if generator is not None else device
+    return torch.rand(shape, generator=generator, device=gen_device, dtype=torch.float64).to(device)
+
+
+def _normal(shape: tuple[int, ...], generator: torch.Generator | None, device) -> torch.Tensor:
+    gen_device = generator.device if generator is not None else device
+    return torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
+
+
+def _weights(log_weights, name: str = "log_weights") -> tuple[torch.Tensor, bool]:
+    """Normalised weights ``(B, N)`` in float64 and whether the input was 1-D."""
+    lw = as_tensor(log_weights, name)
+    check_float(lw, name)
+    squeeze = lw.dim() == 1
+    if squeeze:
+        lw = lw[None]
+    check_shape(lw, name, (None, None), "(B, N) or (N,)")
+    if lw.shape[1] < 1:
+        raise ValueError(f"{name}: expected at least one particle, got shape {tuple(lw.shape)}")
+    if torch.isnan(lw).any() or (lw == math.inf).any():
+        raise ValueError(f"{name}: expected finite log-weights or -inf, found NaN or +inf")
+    lw = lw.double()
+    dead = torch.isneginf(lw).all(dim=1)
+    if dead.any():
+        raise ValueError(f"{name}: row(s) {dead.nonzero().flatten().tolist()} give every particle zero weight")
+    return torch.softmax(lw, dim=1), squeeze
+
+
+def _invert_cdf(w: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Indices ``i`` with ``cdf[i-1] <= u < cdf[i]``: the inverse CDF of weights ``w`` (B, N) at ``u`` (B, M).
+
+    ``right=True`` returns the first index whose cumulative weight exceeds ``u``, which is never a
+    zero-weight particle; a ``u`` beyond the last cumulative value (float rounding leaves ``cdf[-1]``
+    a hair under 1) is given to the last particle with positive weight.
+    """
+    cdf = w.cumsum(dim=1)
+    idx = torch.searchsorted(cdf, u.contiguous(), right=True)
+    n = w.shape[1]
+    last_positive = torch.where(w > 0, torch.arange(n, device=w.device), -1).amax(dim=1)
+    return torch.minimum(idx, last_positive.clamp_min(0)[:, None])
+
+
+def multinomial_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``N`` independent draws from the categorical distribution ``w``: ``idx_k = F^{-1}(u_k)``, ``u_k ~ U[0,1)``.
+
+    Copies of particle ``i``: Binomial(N, w_i), mean ``N w_i``, variance ``N w_i (1 - w_i)``.
+    """
+    w, squeeze = _weights(log_weights)
+    idx = _invert_cdf(w, _uniform(tuple(w.shape), generator, w.device))
+    return idx[0] if squeeze else idx
+
+
+def stratified_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One draw per stratum: ``idx_k = F^{-1}((k + u_k) / N)``, ``u_k ~ U[0,1)`` independent, ``k = 0..N-1``.
+
+    Unbiased (each stratum point is uniform on ``[k/N, (k+1)/N)``, so ``P(particle i in stratum k)``
+    sums to ``N w_i`` over ``k``), with variance no larger than multinomial's.
+    """
+    w, squeeze = _weights(log_weights)
+    b, n = w.shape
+    k = torch.arange(n, device=w.device, dtype=torch.float64)
+    idx = _invert_cdf(w, (k + _uniform((b, n), generator, w.device)) / n)
+    return idx[0] if squeeze else idx
+
+
+def systematic_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One offset for all strata: ``idx_k = F^{-1}((k + u) / N)``, ``u ~ U[0,1)``, ``k = 0..N-1``.
+
+    The points are exactly ``1/N`` apart, so particle ``i`` gets ``floor(N w_i)`` or ``ceil(N w_i)``
+    copies, the latter with probability ``frac(N w_i)``: mean ``N w_i``.
+    """
+    w, squeeze = _weights(log_weights)
+    b, n = w.shape
+    k = torch.arange(n, device=w.device, dtype=torch.float64)
+    idx = _invert_cdf(w, (k + _uniform((b, 1), generator, w.device)) / n)
+    return idx[0] if squeeze else idx
+
+
+def residual_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``floor(N w_i)`` deterministic copies of each particle, the ``R = N - sum_i floor(N w_i)`` others
+    drawn multinomially from the residual weights ``r_i = (N w_i - floor(N w_i)) / R``.
+
+    Copies of particle ``i``: ``floor(N w_i) + Binomial(R, r_i)``, mean ``N w_i``. Batched: output slot
+    ``k`` holds the particle whose cumulative deterministic count first exceeds ``k`` when
+    ``k < sum floor(N w)``, and a residual draw otherwise.
+    """
+    w, squeeze = _weights(log_weights)
+    b, n = w.shape
+    nw = w * n
+    base = nw.floor()
+    n_det = base.sum(dim=1)  # (B,), <= N since sum_i floor(N w_i) <= N sum_i w_i
+    k = torch.arange(n, device=w.device, dtype=torch.float64).expand(b, n)
+    det_idx = torch.searchsorted(base.cumsum(dim=1), k.contiguous(), right=True).clamp_max(n - 1)
+    resid = nw - base
+    resid_sum = resid.sum(dim=1, keepdim=True)
+    # A row whose N w_i are all integers has no residual slots; any valid weights keep the division finite.
+    resid_w = torch.where(resid_sum > 0, resid / resid_sum.clamp_min(1e-300), w)
+    res_idx = _invert_cdf(resid_w, _uniform((b, n), generator, w.device))
+    idx = torch.where(k < n_det[:, None], det_idx, res_idx)
+    return idx[0] if squeeze else idx
+
+
+RESAMPLERS = {
+    "systematic": systematic_resample,
+    "stratified": stratified_resample,
+    "residual": residual_resample,
+    "multinomial": multinomial_resample,
+}
+
+
+def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
+    """``ESS = (sum_i w_i)^2 / sum_i w_i^2`` ``(B,)`` from log-weights ``(B, N)``, computed in log space."""
+    return torch.exp(2 * torch.logsumexp(log_weights, dim=-1) - torch.logsumexp(2 * log_weights, dim=-1))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Reading a likelihood map at continuous positions.
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _corners(positions: torch.Tensor, h: int, w: int):
+    """The 4 neighbouring pixel centres of each position and their bilinear weights.
+
+    Positions are clamped to the centre lattice ``[0, H-1] x [0, W-1]`` first, so a particle in the
+    outer half-pixel of an edge cell reads that cell (edge replication).
+    """
+    r = positions[..., 0].clamp(0, h - 1)
+    c = positions[..., 1].clamp(0, w - 1)
+    r0 = r.floor().clamp(0, h - 1)
+    c0 = c.floor().clamp(0, w - 1)
+    fr, fc = r - r0, c - c0
+    r0, c0 = r0.long(), c0.long()
+    r1, c1 = (r0 + 1).clamp_max(h - 1), (c0 + 1).clamp_max(w - 1)
+    idx = torch.stack([r0 * w + c0, r0 * w + c1, r1 * w + c0, r1 * w + c1], dim=-1)  # (B, N, 4)
+    wts = torch.stack([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc], dim=-1)
+    return idx, wts
+
+
+def bilinear_log_likelihood(log_likelihood: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+    """``log L(x)`` ``(B, N)`` at continuous ``positions`` ``(B, N, 2)`` from a map ``(B, H, W)``.
+
+        L(x) = sum_{k in 4 corners} beta_k(x) L(c_k),   log L(x) = logsumexp_k (log beta_k + log L(c_k))
+
+    with ``beta_k`` the bilinear weights of the pixel centres ``c_k`` around ``x``. The *likelihood*
+    is interpolated (not its log): a -inf cell then only zeroes the likelihood of positions that lie
+    at its centre, instead of making every particle within a pixel of it impossible, and the log-sum-exp
+    keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
+    """
+    b, h, w = log_likelihood.shape
+    idx, wts = _corners(positions, h, w)
+    vals = log_likelihood.flatten(1).gather(1, idx.flatten(1)).view_as(wts)
+    # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
+    return torch.logsumexp(wts.log() + vals, dim=-1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The filter.
+# ---------------------------------------------------------------------------------------------------------
+
+
+def _clamp_to_grid(pos: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Clamp ``(..., 2)`` positions into ``[-1/2, H - 1/2) x [-1/2, W - 1/2)``.
+
+    The upper bound sits 1e-3 inside the edge, so ``floor(x + 1/2)`` is always a valid cell index even
+    after float32 rounding (a float64 uniform just under 1 can round up to 1.0).
+    """
+    hi = torch.tensor([h - 0.5 - 1e-3, w - 0.5 - 1e-3], device=pos.device, dtype=pos.dtype)
+    return torch.minimum(pos.clamp_min(-0.5), hi)
+
+
+class ParticleFilter(Filter):
+    """Batched bootstrap particle filter over the ``H x W`` pixel grid.
+
+    Args:
+        observation_model: f_O, a callable ``(observation, action, image) -> (B,H,W)`` log-likelihood.
+        num_particles: ``N`` per filter.
+        motion_noise: standard deviation (pixels) of the Gaussian jitter added to every particle at each
+            predict. The true one-pixel motion is exact; the jitter keeps resampled copies of a particle
+            from staying identical forever (sample impoverishment), so the cloud can drift onto the
+            truth. Default 0.3 px: on 64 x 64 with N = 1000 and a sigma = 2 px Gaussian likelihood,
+            0.1 px still left a mean L1 error of 0.94 px after 20 updates, 0.3 px none; more jitter
+            blurs the belief faster while observations are uninformative (0.3 sqrt(160) = 3.8 px over
+            an episode's 160 moves). 0 disables it.
+        transition_noise: probability that a move goes in one of the other three directions (uniformly),
+            as in :class:`~tactile_bayes.ShiftTransition`.
+        resampling: ``"systematic"`` (default), ``"stratified"``, ``"residual"`` or ``"multinomial"``.
+        ess_threshold: resample a filter when ``ESS / N < ess_threshold``; 0 never, 1 after every update
+            that leaves the weights non-uniform.
+        generator: the ``torch.Generator`` behind every random draw (on the CPU or the filter's device);
+            ``None`` uses torch's global generator for the filter's device.
+        render: how the particle cloud becomes a grid belief, ``"nearest"`` (default: each particle's
+            weight goes to the cell containing it, a Monte-Carlo estimate of the cell's probability,
+            consistent with how the prior is sampled) or ``"bilinear"`` (weight split among the 4 nearest
+            pixel centres).
+        belief_floor: ``eps`` in ``bel(s) = (1 - eps) hist(s) + eps / (H W)``. A cell no particle reaches has
+            histogram mass 0, so the NLL of a true cell there would be infinite; mixing in ``eps`` of the
+            uniform distribution keeps the gridded belief strictly positive and summing to 1, and caps
+            that NLL at ``log(H W / eps)`` (15.2 nats on 64 x 64 with the default 1e-3). The particles
+            themselves are not changed.
+        on_degenerate: an update whose likelihood is 0 at every particle of a filter ``"raise"``s a
+            :class:`DegenerateLikelihoodError` naming it (the state is left as before the update), or
+            ``"reset"``s that filter to fresh particles from its prior, ignoring the update, as
+            :class:`~tactile_bayes.HistogramFilter` does. The particle filter can meet this when the
+            histogram filter would not: all of its particles may sit where the likelihood is 0.
+
+    Boundary rule (ShiftTransition's): a one-pixel move whose destination cell ``round(x + d)`` is off the
+    grid leaves the particle where it is. The jitter is then clamped to the grid's extent, so every
+    particle stays in ``[-1/2, H - 1/2) x [-1/2, W - 1/2)``.
+    """
+
+    def __init__(
+        self,
+        observation_model,
+        num_particles: int = 1000,
+        motion_noise: float = 0.3,
+        transition_noise: float = 0.0,
+        resampling: Literal["systematic", "stratified", "residual", "multinomial"] = "systematic",
+        ess_threshold: float = 0.5,
+        generator: torch.Generator | None = None,
+        render: Literal["nearest", "bilinear"] = "nearest",
+        belief_floor: float = 1e-3,
+        *,
+        on_degenerate: Literal["raise", "reset"] = "raise",
+    ):
+        if not callable(observation_model):
+            raise TypeError(
+                "observation_model: expected a callable (observation, action, image) -> (B,H,W), "
+                f"got {type(observation_model).__name__}"
+            )
+        if isinstance(num_particles, bool) or not isinstance(num_particles, int) or num_particles < 1:
+            raise ValueError(f"num_particles: expected a positive integer, got {num_particles!r}")
+        motion_noise = float(motion_noise)
+        if not (math.isfinite(motion_noise) and motion_noise >= 0):
+            raise ValueError(f"motion_noise: expected a finite standard deviation >= 0, got {motion_noise}")
+        transition_noise = float(transition_noise)
+        if not 0.0 <= transition_noise <= 1.0:
+            raise ValueError(f"transition_noise: expected a probability in [0, 1], got {transition_noise}")
+        if resampling not in RESAMPLERS:
+            raise ValueError(f"resampling: expected one of {sorted(RESAMPLERS)}, got {resampling!r}")
+        ess_threshold = float(ess_threshold)
+        if not 0.0 <= ess_threshold <= 1.0:
+            raise ValueError(f"ess_threshold: expected a fraction in [0, 1], got {ess_threshold}")
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
+        if render not in ("nearest", "bilinear"):
+            raise ValueError(f"render: expected 'nearest' or 'bilinear', got {render!r}")
+        belief_floor = float(belief_floor)
+        if not 0.0 < belief_floor < 1.0:
+            raise ValueError(f"belief_floor: expected a mixing weight in (0, 1), got {belief_floor}")
+        if on_degenerate not in ("raise", "reset"):
+            raise ValueError(f"on_degenerate: expected 'raise' or 'reset', got {on_degenerate!r}")
+        self.observation_model = observation_model
+        self.num_particles = num_particles
+        self.motion_noise = motion_noise
+        self.transition_noise = transition_noise
+        self.resampling = resampling
+        self.ess_threshold = ess_threshold
+        self.generator = generator
+        self.render = render
+        self.belief_floor = belief_floor
+        self.on_degenerate = on_degenerate
+        self.positions: torch.Tensor | None = None  # (B, N, 2) float32 (row, col)
+        self.log_weights: torch.Tensor | None = None  # (B, N) float32, logsumexp over N = 0
+        self.num_resamples: torch.Tensor | None = None  # (B,) long, resampling events since reset
+        self.last_degenerate: torch.Tensor | None = None  # (B,) bool, filters reset by the last update
+        self._log_prior: torch.Tensor | None = None
+        self._cache: torch.Tensor | None = None
+
+    # -- the interface ----------------------------------------------------------------------------------
+    def reset(self, image, prior=None) -> ParticleFilter:
+        """Draw ``N`` particles per filter from the prior: uniform over the grid, or from ``prior`` ``(B,H,W)``
+        by sampling a cell ``s ~ prior`` and then a uniform position inside that cell. Weights ``1/N``."""
+        image = self._begin_episode(image)
+        self._log_prior = None if prior is None else check_prior(prior, image)
+        b = image.shape[0]
+        self.positions = self._sample_prior(torch.arange(b, device=image.device))
+        self.log_weights = torch.full(
+            (b, self.num_particles), -math.log(self.num_particles), dtype=torch.float32, device=image.device
+        )
+        self.num_resamples = torch.zeros(b, dtype=torch.long, device=image.device)
+        self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=image.device)
+        self._cache = None
+        return self
+
+    def predict(self, action) -> ParticleFilter:
+        """``x_i <- move(x_i, d_i) + eps_i``: ``d_i`` is the commanded move, or with probability
+        ``transition_noise`` one of the other three; a move off the grid stays put; ``eps_i`` is the jitter."""
+        action = self._check_action(action)
+        b, n = self.log_weights.shape
+        h, w = self.grid_shape
+        device = self.positions.device
+        direction = action[:, None].expand(b, n)
+        if self.transition_noise > 0:
+            slip = _uniform((b, n), self.generator, device) < self.transition_noise
+            # (a + k) mod 4 for k uniform in {1, 2, 3} is each of the other three moves with probability 1/3.
+            k = (_uniform((b, n), self.generator, device) * 3).floor().long().clamp_max(2) + 1
+            direction = torch.where(slip, (direction + k) % NUM_MOVES, direction)
+        moved = self.positions + move_deltas(device, torch.float32)[direction]
+        cell = (moved + 0.5).floor()
+        size = torch.tensor([h, w], device=device, dtype=torch.float32)
+        on_grid = ((cell >= 0) & (cell < size)).all(dim=-1, keepdim=True)
+        pos = torch.where(on_grid, moved, self.positions)
+        if self.motion_noise > 0:
+            pos = _clamp_to_grid(pos + self.motion_noise * _normal((b, n, 2), self.generator, device), h, w)
+        self.positions = pos
+        self._cache = None
+        return self
+
+    def update(self, observation: Any, action) -> ParticleFilter:
+        """``log w_i <- log w_i + log L(x_i)``, normalised in log space; resample where ``ESS/N < threshold``."""
+        loglik = self._log_likelihood(observation, action).to(torch.float32)
+        ll = bilinear_log_likelihood(loglik, self.positions)
+        log_w = self.log_weights + ll
+        log_z = torch.logsumexp(log_w, dim=1)
+        bad = ~torch.isfinite(log_z)
+        if bad.any() and self.on_degenerate == "raise":
+            raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
+        log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
+        positions = self.positions
+        if bad.any():  # on_degenerate == "reset"
+            rows = bad.nonzero().flatten()
+            positions = positions.clone()
+            positions[rows] = self._sample_prior(rows)
+            log_w[rows] = -math.log(self.num_particles)
+        self.last_degenerate = bad
+        need = (effective_sample_size(log_w) < self.ess_threshold * self.num_particles) & ~bad
+        if need.any():
+            rows = need.nonzero().flatten()
+            idx = RESAMPLERS[self.resampling](log_w[rows], self.generator)  # (R, N)
+            positions = positions.clone()
+            positions[rows] = positions[rows].gather(1, idx[..., None].expand(-1, -1, 2))
+            log_w[rows] = -math.log(self.num_particles)
+            self.num_resamples = self.num_resamples + need.long()
+        self.positions = positions
+        self.log_weights = log_w
+        self._cache = None
+        return self
+
+    @property
+    def log_belief(self) -> torch.Tensor:
+        """``(B, H, W)`` ``log((1 - eps) hist + eps / (H W))``: strictly positive, summing to 1."""
+        self._require_reset()
+        if self._cache is None:
+            b, n = self.log_weights.shape
+            h, w = self.grid_shape
+            weights = self.log_weights.exp()
+            if self.render == "nearest":
+                r = (self.positions[..., 0] + 0.5).floor().clamp(0, h - 1).long()
+                c = (self.positions[..., 1] + 0.5).floor().clamp(0, w - 1).long()
+                idx, mass = r * w + c, weights
+            else:
+                idx, wts = _corners(self.positions, h, w)
+                idx, mass = idx.flatten(1), (wts * weights[..., None]).flatten(1)
+            hist = torch.zeros(b, h * w, dtype=torch.float32, device=weights.device)
+            hist.scatter_add_(1, idx, mass)
+            hist = hist / hist.sum(dim=1, keepdim=True)
+            bel = (1 - self.belief_floor) * hist + self.belief_floor / (h * w)
+            self._cache = bel.log().view(b, h, w)
+        return self._cache
+
+    # -- extras ----------------------------------------------------------------------------------------
+    @property
+    def weights(self) -> torch.Tensor:
+        """``(B, N)`` normalised particle weights."""
+        self._require_reset()
+        return self.log_weights.exp()
+
+    def effective_sample_size(self) -> torch.Tensor:
+        """``(B,)`` ``1 / sum_i w_i^2``."""
+        self._require_reset()
+        return effective_sample_size(self.log_weights)
+
+    def mean_estimate(self) -> torch.Tensor:
+        """``(B, 2)`` float ``sum_i w_i x_i``, the posterior mean position ``(row, col)``."""
+        self._require_reset()
+        return (self.weights[..., None] * self.positions).sum(dim=1)
+
+    def set_particles(self, positions, log_weights=None) -> ParticleFilter:
+        """Replace the particles: ``positions`` ``(B, N, 2)`` on the grid, ``log_weights`` ``(B, N)`` (any
+        scale, normalised here; uniform if omitted). For restoring a saved state or seeding a test."""
+        self._require_reset()
+        b, n = self.log_weights.shape
+        h, w = self.grid_shape
+        pos = as_tensor(positions, "positions", device=self.image.device)
+        check_float(pos, "positions")
+        check_shape(pos, "positions", (b, n, 2), f"(B, N, 2) = ({b}, {n}, 2)")
+        check_finite(pos, "positions")
+        if (pos < -0.5).any() or (pos[..., 0] >= h - 0.5).any() or (pos[..., 1] >= w - 0.5).any():
+            raise ValueError(f"positions: expected (row, col) in [-0.5, {h} - 0.5) x [-0.5, {w} - 0.5)")
+        if log_weights is None:
+            lw = torch.full((b, n), -math.log(n), dtype=torch.float32, device=pos.device)
+        else:
+            lw = as_tensor(log_weights, "log_weights", device=pos.device)
+            check_float(lw, "log_weights")
+            check_shape(lw, "log_weights", (b, n), f"(B, N) = ({b}, {n})")
+            if torch.isnan(lw).any() or (lw == math.inf).any():
+                raise ValueError("log_weights: expected finite values or -inf, found NaN or +inf")
+            log_z = torch.logsumexp(lw.float(), dim=1, keepdim=True)
+            if not torch.isfinite(log_z).all():
+                raise ValueError("log_weights: a filter has every particle at zero weight")
+            lw = lw.float() - log_z
+        self.positions = pos.float().clone()
+        self.log_weights = lw
+        self._cache = None
+        return self
+
+    def to(self, device) -> ParticleFilter:
+        """Move the observation model and any current state to ``device`` (the generator stays where it is)."""
+        if isinstance(self.observation_model, torch.nn.Module):
+            self.observation_model.to(device)
+        if self.image is not None:
+            self.image = self.image.to(device)
+            self._begin_episode(self.image)
+            self.positions = self.positions.to(device)
+            self.log_weights = self.log_weights.to(device)
+            self.num_resamples = self.num_resamples.to(device)
+            self.last_degenerate = self.last_degenerate.to(device)
+            if self._log_prior is not None:
+                self._log_prior = self._log_prior.to(device)
+            self._cache = None
+        return self
+
+    def _sample_prior(self, rows: torch.Tensor) -> torch.Tensor:
+        """``(len(rows), N, 2)`` positions from the prior of filters ``rows``."""
+        h, w = self.grid_shape
+        device = self.image.device
+        m, n = rows.numel(), self.num_particles
+        if self._log_prior is None:
+            u = _uniform((m, n, 2), self.generator, device)
+            return _clamp_to_grid((u * torch.tensor([h, w], device=device) - 0.5).float(), h, w)
+        probs = self._log_prior[rows].flatten(1).double().exp()
+        cells = _invert_cdf(probs / probs.sum(dim=1, keepdim=True), _uniform((m, n), self.generator, device))
+        centre = torch.stack([cells // w, cells % w], dim=-1).double()
+        return _clamp_to_grid((centre + _uniform((m, n, 2), self.generator, device) - 0.5).float(), h, w)
+
+    def __repr__(self) -> str:
+        return (
+            f"ParticleFilter(num_particles={self.num_particles}, motion_noise={self.motion_noise}, "
+            f"transition_noise={self.transition_noise}, resampling={self.resampling!r}, "
+            f"ess_threshold={self.ess_threshold}, render={self.render!r}, belief_floor={self.belief_floor}, "
+            f"on_degenerate={self.on_degenerate!r})"
+        )
+
+
+__all__ = [
+    "ParticleFilter",
+    "systematic_resample",
+    "stratified_resample",
+    "residual_resample",
+    "multinomial_resample",
+    "effective_sample_size",
+    "bilinear_log_likelihood",
+    "RESAMPLERS",
+]

@@ -1,0 +1,202 @@
+"""Motion models f_T: the prediction step of the grid Bayes filter.
+
+Both models here are *displacement kernels*: under action ``a`` the state moves from ``s`` to
+``s + o`` with probability ``w_a[o]`` for offsets ``o`` in a ``k x k`` window, and a move that would
+leave the grid leaves the state where it is. The prediction is then
+
+    bel'(s') = sum_o w_a[o] bel(s' - o) [s' - o on grid]  +  bel(s') * stay_a(s'),
+    stay_a(s) = sum_{o : s + o off grid} w_a[o],
+
+which conserves probability mass exactly whenever ``sum_o w_a[o] = 1``. It is evaluated in log space
+(a log-sum-exp over the ``k^2 + 1`` terms), so cells whose probability underflows float32 keep their
+log-probability and a sharp likelihood later can still revive them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ._checks import check_action, check_shape
+from .actions import MOVE_DELTAS, NUM_MOVES
+
+
+class KernelTransition(nn.Module):
+    """Base class: a per-action ``k x k`` displacement kernel with the stay-on-the-grid boundary rule.
+
+    Subclasses implement :meth:`log_kernel`. ``kernel[a, i, j]`` is the probability of the displacement
+    ``(i - k // 2, j - k // 2)`` (rows, cols) under action ``a``.
+    """
+
+    def __init__(self, num_actions: int, kernel_size: int):
+        super().__init__()
+        if kernel_size < 1 or kernel_size % 2 == 0:
+            raise ValueError(f"kernel_size: expected an odd integer >= 1, got {kernel_size}")
+        if num_actions < 1:
+            raise ValueError(f"num_actions: expected >= 1, got {num_actions}")
+        self.num_actions = int(num_actions)
+        self.kernel_size = int(kernel_size)
+        self._off_grid_cache: dict[tuple, torch.Tensor] = {}
+
+    def log_kernel(self) -> torch.Tensor:
+        """``(A, k, k)`` log-probabilities of each displacement, each action's summing to 1."""
+        raise NotImplementedError
+
+    def kernel(self) -> torch.Tensor:
+        return self.log_kernel().exp()
+
+    # -- the boundary rule ------------------------------------------------------------------------
+    def _ring(self, h: int, w: int, device, dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cells within ``k // 2`` of the border (flat indices ``(R,)``) and the ``(k*k, R)`` mask of the
+        displacements that leave the grid from each. Only these cells can have mass that stays put, so the
+        stay term is computed on the ring (a few hundred cells), never on the whole grid."""
+        key = (h, w, str(device), dtype)
+        if key not in self._off_grid_cache:
+            r = self.kernel_size // 2
+            d = torch.arange(-r, r + 1, device=device)
+            rows = torch.arange(h, device=device)[None, :, None] + d[:, None, None]  # (k, H, 1)
+            cols = torch.arange(w, device=device)[None, None, :] + d[:, None, None]  # (k, 1, W)
+            off_r = (rows < 0) | (rows >= h)
+            off_c = (cols < 0) | (cols >= w)
+            mask = (off_r[:, None, :, :] | off_c[None, :, :, :]).reshape(-1, h * w)  # (k*k, H*W)
+            ring = mask.any(dim=0).nonzero().flatten()
+            self._off_grid_cache[key] = (ring, mask[:, ring].to(dtype))
+        return self._off_grid_cache[key]
+
+    def _log_stay(self, log_k: torch.Tensor, ring_mask: torch.Tensor) -> torch.Tensor:
+        """``(B, R)`` log of the mass that stays on each ring cell: log sum_{o off grid} w[o]."""
+        stay = log_k.flatten(1).exp() @ ring_mask
+        # clamp before the log so cells with nothing to keep (stay = 0) give -inf without a NaN gradient
+        return torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
+
+    # -- prediction ----------------------------------------------------------------------------------
+    def forward(self, log_belief: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Predicted log-belief ``(B, H, W)`` from ``log_belief`` ``(B, H, W)`` and ``action`` ``(B,)``."""
+        check_shape(log_belief, "log_belief", (None, None, None), "(B, H, W)")
+        b, h, w = log_belief.shape
+        action = check_action(action, b, self.num_actions, device=log_belief.device)
+        k, r = self.kernel_size, self.kernel_size // 2
+        log_k = self.log_kernel().to(log_belief.dtype)[action]  # (B, k, k)
+        # One term per displacement o = (dr, dc) that some filter in the batch can take: bel shifted by o
+        # (padded with -inf), weighted by w[o]. Terms are combined by an elementwise log-sum-exp, which is
+        # several times faster than stacking them and reducing over a strided dimension.
+        with torch.no_grad():
+            used = torch.isfinite(log_k).flatten(1).any(dim=0).nonzero().flatten().tolist()
+        terms = []
+        for idx in used:
+            dr, dc = idx // k - r, idx % k - r
+            if abs(dr) >= h or abs(dc) >= w:
+                continue
+            src = log_belief[:, max(-dr, 0) : h + min(-dr, 0), max(-dc, 0) : w + min(-dc, 0)]
+            shifted = F.pad(src, (max(dc, 0), max(-dc, 0), max(dr, 0), max(-dr, 0)), value=-math.inf)
+            terms.append(shifted + log_k[:, idx // k, idx % k, None, None])
+        # the mass that stays because its move would leave the grid: nonzero only on the border ring
+        ring, ring_mask = self._ring(h, w, log_belief.device, log_belief.dtype)
+        stay = torch.full_like(log_belief, -math.inf)
+        stay.view(b, h * w)[:, ring] = log_belief.reshape(b, h * w)[:, ring] + self._log_stay(
+            log_k, ring_mask
+        )
+        terms.append(stay)
+        return _logsumexp_terms(terms)
+
+    def log_prob(
+        self, pixel: torch.Tensor, action: torch.Tensor, next_pixel: torch.Tensor, grid_shape: tuple[int, int]
+    ) -> torch.Tensor:
+        """``log p(next_pixel | pixel, action)`` ``(N,)`` for integer pixels ``(N, 2)``.
+
+        The exact likelihood a ConvTransition is fitted with; differentiable in the kernel, and free of
+        the ``-inf - -inf`` NaNs that back-propagating through :meth:`forward` on one-hot beliefs gives.
+        """
+        h, w = grid_shape
+        r = self.kernel_size // 2
+        action = check_action(action, pixel.shape[0], self.num_actions, device=pixel.device)
+        log_k = self.log_kernel()[action]  # (N, k, k)
+        off = next_pixel.long() - pixel.long()
+        inside = (off.abs() <= r).all(dim=1)
+        idx = ((off[:, 0] + r) * self.kernel_size + (off[:, 1] + r)).clamp(0, self.kernel_size**2 - 1)
+        lp = log_k.flatten(1).gather(1, idx[:, None])[:, 0]
+        lp = torch.where(inside, lp, torch.full_like(lp, -math.inf))
+        ring, ring_mask = self._ring(h, w, pixel.device, log_k.dtype)
+        # position of each pixel in the ring (interior cells get a zero mask column)
+        where = torch.full((h * w,), -1, dtype=torch.long, device=pixel.device)
+        where[ring] = torch.arange(ring.numel(), device=pixel.device)
+        pos = where[pixel[:, 0].long() * w + pixel[:, 1].long()]
+        cols = torch.cat([ring_mask, torch.zeros_like(ring_mask[:, :1])], dim=1)[
+            :, pos
+        ]  # (k*k, N), -1 -> zeros
+        stay = (log_k.flatten(1).exp() * cols.T).sum(dim=1)
+        log_stay = torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
+        still = (off == 0).all(dim=1)
+        return torch.where(still, torch.logaddexp(lp, log_stay), lp)
+
+    @property
+    def config(self) -> dict:
+        return {"num_actions": self.num_actions, "kernel_size": self.kernel_size}
+
+
+def _logsumexp_terms(terms: list[torch.Tensor]) -> torch.Tensor:
+    """``log sum_i exp(terms[i])`` elementwise, exact for -inf entries (all -inf gives -inf, never NaN)."""
+    peak = terms[0]
+    for t in terms[1:]:
+        peak = torch.maximum(peak, t)
+    safe = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    total = torch.zeros_like(peak)
+    for t in terms:
+        total += (t - safe).exp()
+    return total.log() + safe
+
+
+class ShiftTransition(KernelTransition):
+    """The exact motion model of one commanded pixel move.
+
+    p(s + d_a | s, a) = 1 - noise,   p(s + d_b | s, a) = noise / 3 for each of the three other moves b,
+    and a move that would leave the grid leaves the state at ``s``. ``d_a`` is ``MOVE_DELTAS[a]``.
+    """
+
+    def __init__(self, noise: float = 0.0):
+        super().__init__(NUM_MOVES, 3)
+        noise = float(noise)
+        if not 0.0 <= noise <= 1.0 or math.isnan(noise):
+            raise ValueError(f"noise: expected a probability in [0, 1], got {noise}")
+        self.noise = noise
+        kern = torch.zeros(NUM_MOVES, 3, 3, dtype=torch.float64)
+        for a in range(NUM_MOVES):
+            for b, (dr, dc) in enumerate(MOVE_DELTAS):
+                kern[a, dr + 1, dc + 1] = 1.0 - noise if a == b else noise / 3.0
+        self.register_buffer("_log_kernel", kern.log().float(), persistent=False)
+
+    def log_kernel(self) -> torch.Tensor:
+        return self._log_kernel
+
+    @property
+    def config(self) -> dict:
+        return {"noise": self.noise}
+
+
+class ConvTransition(KernelTransition):
+    """The paper's learned f_T: one ``k x k`` kernel per action (a single 2-D convolution layer).
+
+    ``w_a = softmax(logits_a)`` over the ``k^2`` displacements, so each kernel is a probability
+    distribution and the prediction conserves mass; the boundary rule is ShiftTransition's. Initialised
+    near the noiseless one-pixel move (0.9 on the commanded neighbour, the rest spread evenly), so an
+    untrained model already predicts sensibly and training only refines it.
+    """
+
+    def __init__(self, num_actions: int = NUM_MOVES, kernel_size: int = 3):
+        super().__init__(num_actions, kernel_size)
+        k, r = kernel_size, kernel_size // 2
+        init = torch.full((num_actions, k, k), 0.1 / max(k * k - 1, 1))
+        for a in range(num_actions):
+            if a < len(MOVE_DELTAS) and r >= 1:
+                dr, dc = MOVE_DELTAS[a]
+                init[a, r + dr, r + dc] = 0.9
+            else:  # actions that are not moves (or a 1x1 kernel) start as "stay"
+                init[a, r, r] = 0.9
+        init = init / init.flatten(1).sum(1)[:, None, None]
+        self.logits = nn.Parameter(init.log())
+
+    def log_kernel(self) -> torch.Tensor:
+        return torch.log_softmax(self.logits.flatten(1), dim=1).reshape_as(self.logits)

@@ -1,0 +1,275 @@
+"""HistogramFilter against exact references: a dense-matrix Bayes filter and filterpy's 1-D discrete_bayes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from filterpy import discrete_bayes
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tactile_bayes import ConvTransition, DegenerateLikelihoodError, HistogramFilter, ShiftTransition
+from tactile_bayes.actions import MOVE_DELTAS
+from tactile_bayes.observation import GivenLikelihood
+
+
+def dense_transition(h: int, w: int, action: int, noise: float) -> np.ndarray:
+    """T[s', s] = p(s' | s, a) built cell by cell from the model's definition, float64."""
+    t = np.zeros((h * w, h * w))
+    for r in range(h):
+        for c in range(w):
+            for b, (dr, dc) in enumerate(MOVE_DELTAS):
+                p = 1 - noise if b == action else noise / 3
+                rr, cc = r + dr, c + dc
+                if not (0 <= rr < h and 0 <= cc < w):
+                    rr, cc = r, c
+                t[rr * w + cc, r * w + c] += p
+    return t
+
+
+def brute_force(prior, logliks, actions, noise):
+    h, w = prior.shape
+    bel = prior.reshape(-1).astype(np.float64)
+    out = []
+    for ll, a in zip(logliks, actions, strict=True):
+        bel = dense_transition(h, w, a, noise) @ bel
+        bel = bel * np.exp(ll.reshape(-1).astype(np.float64))
+        bel /= bel.sum()
+        out.append(bel.reshape(h, w))
+    return out
+
+
+@pytest.mark.parametrize("shape", [(4, 5), (6, 6), (1, 7)])
+@pytest.mark.parametrize("noise", [0.0, 0.1, 0.5])
+def test_matches_dense_bayes_filter(shape, noise):
+    rng = np.random.default_rng(0)
+    h, w = shape
+    b, steps = 3, 12
+    prior = rng.random((b, h, w)) + 0.01
+    prior[0] = 0
+    prior[0, 0, 0] = 1.0  # a corner
+    prior[1] = 0
+    prior[1, h - 1, w // 2] = 1.0  # an edge
+    prior /= prior.sum(axis=(1, 2), keepdims=True)
+    logliks = rng.normal(0, 2, (steps, b, h, w))
+    actions = rng.integers(0, 4, (steps, b))
+    f = HistogramFilter(ShiftTransition(noise), GivenLikelihood())
+    f.reset(torch.zeros(b, h, w), prior=torch.tensor(prior, dtype=torch.float32))
+    got = []
+    for t in range(steps):
+        f.step(torch.tensor(logliks[t], dtype=torch.float32), torch.tensor(actions[t]))
+        got.append(f.belief.numpy())
+    for i in range(b):
+        ref = brute_force(prior[i], logliks[:, i], actions[:, i], noise)
+        for t in range(steps):
+            np.testing.assert_allclose(got[t][i], ref[t], atol=1e-5)
+
+
+def test_predict_alone_matches_dense_matrix_and_conserves_mass():
+    rng = np.random.default_rng(1)
+    h, w = 5, 4
+    prior = rng.random((4, h, w))
+    prior /= prior.sum(axis=(1, 2), keepdims=True)
+    f = HistogramFilter(ShiftTransition(0.2), GivenLikelihood())
+    f.reset(torch.zeros(4, h, w), prior=torch.tensor(prior, dtype=torch.float32))
+    f.predict(torch.arange(4))
+    for a in range(4):
+        ref = dense_transition(h, w, a, 0.2) @ prior[a].reshape(-1)
+        np.testing.assert_allclose(f.belief[a].numpy().reshape(-1), ref, atol=1e-6)
+    np.testing.assert_allclose(f.belief.sum(dim=(1, 2)).numpy(), 1.0, atol=1e-6)
+
+
+def test_action_directions_in_image_coordinates():
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood())
+    prior = torch.zeros(4, 5, 5)
+    prior[:, 2, 2] = 1
+    f.reset(torch.zeros(4, 5, 5), prior=prior)
+    f.predict(torch.tensor([0, 1, 2, 3]))
+    assert f.map_estimate().tolist() == [[1, 2], [3, 2], [2, 3], [2, 1]]
+
+
+def test_move_off_grid_stays():
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood())
+    prior = torch.zeros(1, 3, 3)
+    prior[0, 0, 0] = 1
+    f.reset(torch.zeros(1, 3, 3), prior=prior)
+    f.predict(torch.tensor([0]))
+    assert f.belief[0, 0, 0].item() == pytest.approx(1.0)
+
+
+def test_matches_filterpy_discrete_bayes_1d():
+    """On a 1 x W grid, EAST with noise is filterpy's predict with kernel [noise/3, 0, 1-noise] away from the edges;
+    the boundary differs (filterpy wraps or truncates), so compare on a prior whose mass stays interior."""
+    rng = np.random.default_rng(2)
+    w, noise = 30, 0.15
+    prior = np.zeros(w)
+    prior[10:15] = rng.random(5) + 0.1
+    prior /= prior.sum()
+    f = HistogramFilter(ShiftTransition(noise), GivenLikelihood())
+    f.reset(torch.zeros(1, 1, w), prior=torch.tensor(prior[None, None], dtype=torch.float32))
+    ref = prior.copy()
+    for _ in range(5):
+        lik = rng.random(w) + 0.05
+        # NORTH/SOUTH leave the row in place on a 1-row grid: their 2 * noise / 3 joins the "stay" tap.
+        ref = discrete_bayes.predict(ref, offset=0, kernel=[noise / 3, 2 * noise / 3, 1 - noise])
+        ref = discrete_bayes.update(lik, ref)
+        f.step(torch.tensor(np.log(lik)[None, None], dtype=torch.float32), torch.tensor([2]))
+        np.testing.assert_allclose(f.belief[0, 0].numpy(), ref, atol=1e-5)
+
+
+def test_extreme_likelihoods_stay_finite_and_normalised():
+    h = w = 8
+    f = HistogramFilter(ShiftTransition(0.05), GivenLikelihood())
+    f.reset(torch.zeros(2, h, w))
+    ll = torch.full((2, h, w), -1e4)
+    ll[0, 3, 3] = 0.0
+    ll[1] = -math.inf
+    ll[1, 5, 2] = 0.0
+    f.step(ll, torch.tensor([0, 1]))
+    bel = f.belief
+    assert torch.isfinite(bel).all()
+    torch.testing.assert_close(bel.sum(dim=(1, 2)), torch.ones(2))
+    assert f.map_estimate()[1].tolist() == [5, 2]
+    assert bel[1, 5, 2].item() == pytest.approx(1.0)
+
+
+def test_cells_below_float32_range_survive_in_log_space():
+    """A cell at relative probability e^-1e4 underflows to 0 in probability space, but the next sharp
+    likelihood that rules out every other cell must find it: only log space can."""
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood())
+    f.reset(torch.zeros(1, 4, 4))
+    ll = torch.zeros(1, 4, 4)
+    ll[0, 1, 1] = -1e4
+    f.update(ll, torch.tensor([0]))
+    assert f.belief[0, 1, 1].item() == 0.0
+    ll2 = torch.full((1, 4, 4), -math.inf)
+    ll2[0, 1, 1] = 0.0
+    f.update(ll2, torch.tensor([0]))
+    assert f.belief[0, 1, 1].item() == pytest.approx(1.0)
+
+
+def test_degenerate_likelihood_raises_with_index():
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood())
+    f.reset(torch.zeros(3, 4, 4))
+    ll = torch.zeros(3, 4, 4)
+    ll[2] = -math.inf
+    with pytest.raises(DegenerateLikelihoodError, match=r"\[2\]"):
+        f.update(ll, torch.tensor([0, 0, 0]))
+
+
+def test_degenerate_likelihood_reset_option():
+    prior = torch.rand(2, 4, 4)
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood(), on_degenerate="reset")
+    f.reset(torch.zeros(2, 4, 4), prior=prior)
+    ll = torch.randn(2, 4, 4)
+    ll[1] = -math.inf
+    f.update(ll, torch.tensor([0, 0]))
+    assert f.last_degenerate.tolist() == [False, True]
+    torch.testing.assert_close(f.belief[1], prior[1] / prior[1].sum())
+    expected0 = torch.softmax((ll[0] + (prior[0] / prior[0].sum()).log()).flatten(), 0).reshape(4, 4)
+    torch.testing.assert_close(f.belief[0], expected0)
+
+
+def test_degenerate_when_likelihood_only_allows_zero_probability_cells():
+    f = HistogramFilter(ShiftTransition(0.0), GivenLikelihood())
+    prior = torch.zeros(1, 4, 4)
+    prior[0, 0, 0] = 1
+    f.reset(torch.zeros(1, 4, 4), prior=prior)
+    ll = torch.full((1, 4, 4), -math.inf)
+    ll[0, 3, 3] = 0
+    with pytest.raises(DegenerateLikelihoodError):
+        f.update(ll, torch.tensor([0]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    scale=st.floats(min_value=0.0, max_value=1e4),
+    seed=st.integers(0, 2**31 - 1),
+    noise=st.floats(min_value=0.0, max_value=1.0),
+    neg_inf_frac=st.floats(min_value=0.0, max_value=0.95),
+)
+def test_property_finite_and_normalised(scale, seed, noise, neg_inf_frac):
+    g = torch.Generator().manual_seed(seed)
+    f = HistogramFilter(ShiftTransition(noise), GivenLikelihood(), on_degenerate="reset")
+    f.reset(torch.zeros(2, 6, 7))
+    for _ in range(5):
+        ll = torch.randn(2, 6, 7, generator=g) * scale
+        ll[torch.rand(2, 6, 7, generator=g) < neg_inf_frac] = -math.inf
+        f.step(ll, torch.randint(0, 4, (2,), generator=g))
+        bel = f.belief
+        assert torch.isfinite(bel).all()
+        assert not torch.isnan(f.log_belief).any()
+        torch.testing.assert_close(bel.sum(dim=(1, 2)), torch.ones(2), atol=1e-5, rtol=0)
+        assert torch.isfinite(f.entropy()).all()
+
+
+def test_ten_thousand_sharp_steps_stay_finite():
+    """A long run with sharp likelihoods that track a moving state."""
+    g = torch.Generator().manual_seed(0)
+    h = w = 16
+    f = HistogramFilter(ShiftTransition(0.1), GivenLikelihood())
+    f.reset(torch.zeros(4, h, w))
+    rows, cols = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    state = torch.randint(0, h, (4, 2), generator=g)
+    deltas = torch.tensor(MOVE_DELTAS)
+    for _ in range(10_000):
+        a = torch.randint(0, 4, (4,), generator=g)
+        state = (state + deltas[a]).clamp(0, h - 1)
+        d2 = (rows[None] - state[:, 0, None, None]) ** 2 + (cols[None] - state[:, 1, None, None]) ** 2
+        f.step(-50.0 * d2.float(), a)
+    assert torch.isfinite(f.belief).all()
+    torch.testing.assert_close(f.belief.sum(dim=(1, 2)), torch.ones(4))
+    assert (f.map_estimate() == state).all()
+
+
+def test_conv_transition_conserves_mass_and_matches_dense_kernel():
+    torch.manual_seed(0)
+    t = ConvTransition(kernel_size=5)
+    with torch.no_grad():
+        t.logits.normal_()
+    h, w = 6, 7
+    prior = torch.rand(4, h, w, dtype=torch.float64)
+    prior /= prior.sum(dim=(1, 2), keepdim=True)
+    pred = t(prior.log(), torch.arange(4)).exp()
+    torch.testing.assert_close(pred.sum(dim=(1, 2)), torch.ones(4, dtype=torch.float64))
+    kern = t.kernel().double()
+    for a in range(4):
+        ref = torch.zeros(h, w, dtype=torch.float64)
+        for r in range(h):
+            for c in range(w):
+                for i in range(5):
+                    for j in range(5):
+                        rr, cc = r + i - 2, c + j - 2
+                        if not (0 <= rr < h and 0 <= cc < w):
+                            rr, cc = r, c
+                        ref[rr, cc] += kern[a, i, j] * prior[a, r, c]
+        torch.testing.assert_close(pred[a], ref)
+
+
+def test_conv_transition_log_prob_matches_prediction_and_has_finite_grads():
+    torch.manual_seed(0)
+    t = ConvTransition(kernel_size=3)
+    h, w = 5, 5
+    pix = torch.tensor([[0, 0], [2, 2], [4, 1], [0, 3]])
+    act = torch.tensor([0, 1, 1, 3])
+    nxt = torch.tensor([[0, 0], [3, 2], [4, 1], [1, 2]])
+    lp = t.log_prob(pix, act, nxt, (h, w))
+    one_hot = torch.full((4, h, w), -math.inf)
+    one_hot[torch.arange(4), pix[:, 0], pix[:, 1]] = 0
+    with torch.no_grad():
+        pred = t(one_hot, act)
+    torch.testing.assert_close(lp.detach(), pred[torch.arange(4), nxt[:, 0], nxt[:, 1]])
+    lp.sum().backward()
+    assert torch.isfinite(t.logits.grad).all()
+
+
+def test_shift_transition_is_a_conv_transition_special_case():
+    shift = ShiftTransition(0.3)
+    conv = ConvTransition()
+    with torch.no_grad():
+        conv.logits.copy_(shift.log_kernel().clamp_min(-1e4))
+    lb = torch.log_softmax(torch.randn(4, 6, 6).flatten(1), 1).reshape(4, 6, 6)
+    torch.testing.assert_close(conv(lb, torch.arange(4)), shift(lb, torch.arange(4)), atol=1e-5, rtol=0)
