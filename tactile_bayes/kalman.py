@@ -28,6 +28,7 @@ Gaussian would not factorise); it is finite everywhere.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Literal
 
@@ -74,7 +75,8 @@ def grid_moments(prob: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return mean, cov
 
 
-def _features(h: int, w: int, device) -> tuple[torch.Tensor, torch.Tensor, float]:
+@functools.lru_cache(maxsize=16)
+def _features(h: int, w: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, float]:
     """Sufficient statistics ``T(u) = (u_r, u_c, -u_r^2/2, -u_r u_c, -u_c^2/2)`` ``(H W, 5)`` of the grid-restricted
     Gaussian family in scaled coordinates ``u = (s - centre) / scale``, for a well-conditioned Newton solve."""
     centre = torch.tensor([(h - 1) / 2.0, (w - 1) / 2.0], dtype=torch.float64, device=device)
@@ -139,7 +141,9 @@ def _fit_grid_gaussian(
         theta = torch.where(accepted[:, None], theta - lr[:, None] * step, theta)
     finite = torch.isfinite(theta).all(dim=1)
     converged = converged & finite
-    j_u = torch.stack([torch.stack([theta[:, 2], theta[:, 3]], 1), torch.stack([theta[:, 3], theta[:, 4]], 1)], 1)
+    j_u = torch.stack(
+        [torch.stack([theta[:, 2], theta[:, 3]], 1), torch.stack([theta[:, 3], theta[:, 4]], 1)], 1
+    )
     return theta[:, :2] / scale, j_u / scale**2, centre, converged
 
 
@@ -149,7 +153,7 @@ def likelihood_measurement(
     method: Literal["fit", "moments"] = "fit",
     max_variance: float = 1e6,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """A linear-Gaussian measurement ``z`` ``(B, 2)``, ``R`` ``(B, 2, 2)`` (float64) from a log-likelihood map ``(B,H,W)``.
+    """A linear-Gaussian measurement ``z`` ``(B, 2)``, ``R`` ``(B, 2, 2)`` (float64) from a map ``(B, H, W)``.
 
     ``p(s) = exp(l(s)) / sum_s' exp(l(s'))`` over the grid, with mean ``mu_p`` and covariance ``Sigma_p``.
 
@@ -165,8 +169,9 @@ def likelihood_measurement(
       ``R = Sigma_p`` as the moments do; a flat map gives ``J = 0``, no information. Directions in which
       ``J`` is below ``1 / max_variance`` (flat, or spread wider than uniform) get variance ``max_variance``
       and ``z`` there is set to ``mu_p``. Maps so sharp that the fit is ill-posed (an eigenvalue of
-      ``Sigma_p`` below 0.05 px^2, e.g. -inf off one cell) or where Newton does not converge use the moments.
-      Then ``R += floor I``.
+      ``Sigma_p`` below 0.05 px^2, e.g. -inf off one cell) or where Newton does not converge use the moments,
+      and so do maps whose moment Gaussian lies more than 6 standard deviations inside every edge (the grid
+      does not cut them, so the fit would return the moments anyway). Then ``R += floor I``.
 
     ``floor`` (default 1/12 px^2, the variance of a position known to the pixel) keeps ``R`` positive definite.
     Raises ``ValueError`` for a filter whose map is -inf everywhere.
@@ -188,7 +193,12 @@ def likelihood_measurement(
     z, r = mean, cov
     if method == "fit":
         sharp = torch.linalg.eigvalsh(cov)[:, 0] < 0.05
-        fit_rows = (~sharp).nonzero().flatten()
+        # A map whose moment Gaussian lies 6 sigma inside every edge is not cut by the grid: the fit would
+        # return its moments (to < 1e-8), so skip the Newton solve.
+        sd = torch.diagonal(cov, dim1=1, dim2=2).sqrt()
+        size = torch.tensor([h, w], dtype=torch.float64, device=flat.device)
+        interior = (torch.minimum(mean + 0.5, size - 0.5 - mean) > 6 * sd).all(dim=1)
+        fit_rows = (~sharp & ~interior).nonzero().flatten()
         if fit_rows.numel():
             eta, j, centre, ok = _fit_grid_gaussian(log_p[fit_rows], mean[fit_rows], cov[fit_rows], h, w)
             lam, vec = torch.linalg.eigh(j)
@@ -208,16 +218,21 @@ def likelihood_measurement(
 def gaussian_log_grid(mean: torch.Tensor, cov: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """``log N(s; mean, cov)`` at every pixel centre, normalised over the grid: ``(B, H, W)`` float64.
 
-    ``log b(s) = -q(s)/2 - logsumexp_s' (-q(s')/2)``, ``q(s) = (s - mean)^T cov^-1 (s - mean)``.
+    ``log b(s) = -q(s)/2 - logsumexp_s' (-q(s')/2)``, ``q(s) = (s - mean)^T cov^-1 (s - mean)``, with the 2x2
+    precision written out so the quadratic form is a broadcast over rows and columns.
     """
-    rr, cc = torch.meshgrid(
-        torch.arange(h, dtype=torch.float64, device=mean.device),
-        torch.arange(w, dtype=torch.float64, device=mean.device),
-        indexing="ij",
+    mean, cov = mean.double(), cov.double()
+    a, b, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+    det = a * c - b * b
+    p_rr, p_rc, p_cc = c / det, -b / det, a / det
+    dr = torch.arange(h, dtype=torch.float64, device=mean.device)[None] - mean[:, :1]  # (B, H)
+    dc = torch.arange(w, dtype=torch.float64, device=mean.device)[None] - mean[:, 1:]  # (B, W)
+    q = (
+        (p_rr[:, None] * dr * dr)[:, :, None]
+        + 2 * p_rc[:, None, None] * dr[:, :, None] * dc[:, None, :]
+        + (p_cc[:, None] * dc * dc)[:, None, :]
     )
-    d = torch.stack([rr, cc], dim=-1).reshape(1, -1, 2) - mean.double()[:, None, :]  # (B, HW, 2)
-    sol = torch.linalg.solve(cov.double(), d.transpose(1, 2))  # (B, 2, HW)
-    log_p = -0.5 * (d * sol.transpose(1, 2)).sum(dim=2)
+    log_p = -0.5 * q.flatten(1)
     log_p = log_p - torch.logsumexp(log_p, dim=1, keepdim=True)
     return log_p.view(-1, h, w)
 
@@ -301,7 +316,9 @@ class _GaussianFilter(Filter):
         mean, cov = grid_moments(prob)
         cov = cov + self.measurement_floor * torch.eye(2, dtype=torch.float64, device=image.device)
         if torch.linalg.eigvalsh(cov)[:, 0].min() <= 0:
-            raise ValueError("prior: a one-cell prior needs measurement_floor > 0 for a positive definite P_0")
+            raise ValueError(
+                "prior: a one-cell prior needs measurement_floor > 0 for a positive definite P_0"
+            )
         self._prior = (mean.cpu().numpy(), cov.cpu().numpy())
         self._filters = [self._make(self._prior[0][i].copy(), self._prior[1][i].copy()) for i in range(b)]
         self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=image.device)
@@ -372,6 +389,17 @@ class _GaussianFilter(Filter):
         """``(B, 2)`` the posterior mean position ``(row, col)``."""
         return self.mean
 
+    def to(self, device):
+        """Move the observation model and the image to ``device`` (the filterpy state lives in numpy);
+        the rendered belief then comes out on ``device``."""
+        if isinstance(self.observation_model, torch.nn.Module):
+            self.observation_model.to(device)
+        if self.image is not None:
+            self._begin_episode(self.image.to(device))
+            self.last_degenerate = self.last_degenerate.to(device)
+            self._cache = None
+        return self
+
     def set_state(self, mean, covariance):
         """Replace every filter's ``x`` ``(B, 2)`` and ``P`` ``(B, 2, 2)`` (symmetric positive definite)."""
         self._require_reset()
@@ -433,7 +461,8 @@ class UnscentedKalmanFilter(_GaussianFilter):
     """Unscented Kalman filter (``filterpy.kalman.UnscentedKalmanFilter``) with the grid-boundary motion model.
 
         f(x) = sum_b p_b clip(x + d_b, (0, 0), (H-1, W-1)),   p_b = 1 - n (b = a), n / 3 (otherwise)
-        predict:  sigma points chi_i of N(x, P);  x <- sum_i Wm_i f(chi_i),  P <- sum_i Wc_i (f(chi_i) - x)(...)^T + Q + Cov[d]
+        predict:  sigma points chi_i of N(x, P);  x <- sum_i Wm_i f(chi_i),
+                  P <- sum_i Wc_i (f(chi_i) - x)(f(chi_i) - x)^T + Q + Cov[d]
         update:   as the KF (``h(x) = x`` is linear, so the unscented transform is exact there)
 
     In the interior, where no sigma point is clamped, ``f`` is the KF's linear motion and the two filters

@@ -63,7 +63,9 @@ def _weights(log_weights, name: str = "log_weights") -> tuple[torch.Tensor, bool
     lw = lw.double()
     dead = torch.isneginf(lw).all(dim=1)
     if dead.any():
-        raise ValueError(f"{name}: row(s) {dead.nonzero().flatten().tolist()} give every particle zero weight")
+        raise ValueError(
+            f"{name}: row(s) {dead.nonzero().flatten().tolist()} give every particle zero weight"
+        )
     return torch.softmax(lw, dim=1), squeeze
 
 

@@ -60,23 +60,52 @@ def our_counts(scheme: str, w: np.ndarray, seed: int = 0) -> np.ndarray:
         logw = torch.from_numpy(np.log(w)).float().expand(M, N)
     idx = RESAMPLERS[scheme](logw, torch.Generator().manual_seed(seed))
     assert idx.shape == (M, N) and idx.dtype == torch.long
-    counts = torch.zeros(M, N, dtype=torch.float64).scatter_add_(1, idx, torch.ones(M, N, dtype=torch.float64))
+    counts = torch.zeros(M, N, dtype=torch.float64).scatter_add_(
+        1, idx, torch.ones(M, N, dtype=torch.float64)
+    )
     return counts.numpy()
 
 
 def filterpy_counts(scheme: str, w: np.ndarray) -> np.ndarray:
-    state = np.random.get_state()
-    np.random.seed(1)  # filterpy draws from numpy's global generator
+    # filterpy draws from numpy's legacy global generator, so that is the one to seed (and restore)
+    state = np.random.get_state()  # noqa: NPY002
+    np.random.seed(1)  # noqa: NPY002
     try:
         return np.stack([np.bincount(FILTERPY[scheme](w), minlength=N) for _ in range(M_FP)]).astype(float)
     finally:
-        np.random.set_state(state)
+        np.random.set_state(state)  # noqa: NPY002
+
+
+def fixed_residual_counts(w: np.ndarray) -> np.ndarray:
+    """Residual resampling as Liu & Chen define it: floor(N w_i) copies, then R = N - sum floor draws from
+    the residuals N w_i - floor(N w_i). filterpy 2.0's residual_resample takes the residuals as
+    w_i - floor(N w_i) instead (rlabbe/filterpy#290, open), which is biased, so its random part is not
+    a reference; this is its algorithm with that one term corrected."""
+    copies = np.floor(N * w)
+    resid = N * w - copies
+    extra = np.random.default_rng(1).multinomial(int(N - copies.sum()), resid / resid.sum(), size=M_FP)
+    return copies[None] + extra
 
 
 @pytest.fixture(scope="module")
 def counts():
     w = test_weights()
-    return w, {s: (our_counts(s, w), filterpy_counts(s, w)) for s in SCHEMES}
+    out = {s: (our_counts(s, w), filterpy_counts(s, w)) for s in SCHEMES}
+    out["filterpy_residual"] = out["residual"][1]
+    out["residual"] = (out["residual"][0], fixed_residual_counts(w))
+    return w, out
+
+
+def test_filterpy_residual_is_biased_ours_is_not(counts):
+    """Why the residual comparison uses the corrected reference: on these weights filterpy's residual
+    resampler gives the heaviest particle far more than N w_i copies on average; its deterministic part
+    (at least floor(N w_i) copies of each) is right, as is ours."""
+    w, c = counts
+    fp = c["filterpy_residual"]
+    assert (fp >= np.floor(N * w - 1e-9)).all()
+    tol = 5 * np.sqrt(N * w * (1 - w) / M_FP)
+    assert (np.abs(fp.mean(axis=0) - N * w) > tol).any()
+    assert np.abs(c["residual"][0].mean(axis=0) - N * w).max() < np.abs(fp.mean(axis=0) - N * w).max() / 10
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
@@ -94,10 +123,10 @@ def test_resampling_is_unbiased(counts, scheme):
 
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_copy_counts_match_filterpy(counts, scheme):
-    """Same weights through filterpy's reference: the mean and the variance of each particle's copy count
-    agree within 5 standard errors. For the sample variance the first-order SE^2 = (mu_4 - s^4) / M
-    vanishes for a two-valued count with P = 1/2 (systematic), so the second-order term of the delta
-    expansion, (xbar - mu)^2 <= (5 SE_mean)^2, is added."""
+    """Same weights through filterpy's reference (residual: see fixed_residual_counts): the mean and the
+    variance of each particle's copy count agree within 5 standard errors. For the sample variance the
+    first-order SE^2 = (mu_4 - s^4) / M vanishes for a two-valued count with P = 1/2 (systematic), so
+    the second-order term of the delta expansion, (xbar - mu)^2 <= (5 SE_mean)^2, is added."""
     w, c = counts
     ours, ref = c[scheme]
 
@@ -140,8 +169,9 @@ def test_resampling_inputs():
     g = torch.Generator().manual_seed(3)
     one = systematic_resample(torch.log(torch.tensor([0.5, 0.25, 0.25])), g)
     assert one.shape == (3,)
-    # residual: N w integral gives the deterministic copies only
-    assert residual_resample(torch.log(torch.tensor([[0.5, 0.25, 0.25, 0.0]]))).tolist() == [[0, 0, 1, 2]]
+    # residual: integral N w gives the deterministic copies only (float64, so N w is exactly integral)
+    w = torch.tensor([[0.5, 0.25, 0.25, 0.0]], dtype=torch.float64)
+    assert residual_resample(w.log()).tolist() == [[0, 0, 1, 2]]
     for fn in RESAMPLERS.values():
         with pytest.raises(ValueError, match="zero weight"):
             fn(torch.tensor([[0.0, 1.0], [-math.inf, -math.inf]]))
@@ -268,10 +298,10 @@ def test_reset_samples_the_prior():
     pf.reset(torch.zeros(2, h, w), prior)
     cell = (pf.positions + 0.5).floor().long()
     assert (cell[0] == torch.tensor([2, 3])).all()
-    in_a = (cell[1] == torch.tensor([0, 0])).all(dim=1).float().mean().item()
-    in_b = (cell[1] == torch.tensor([5, 6])).all(dim=1).float().mean().item()
-    assert in_a + in_b == 1.0
-    assert in_a == pytest.approx(0.25, abs=5 * math.sqrt(0.25 * 0.75 / 4000))
+    in_a = (cell[1] == torch.tensor([0, 0])).all(dim=1).sum().item()
+    in_b = (cell[1] == torch.tensor([5, 6])).all(dim=1).sum().item()
+    assert in_a + in_b == 4000
+    assert in_a / 4000 == pytest.approx(0.25, abs=5 * math.sqrt(0.25 * 0.75 / 4000))
     # offsets are uniform inside the cell: the mean offset is 0, the variance 1/12
     off = pf.positions[0] - torch.tensor([2.0, 3.0])
     assert off.mean(dim=0).abs().max().item() < 5 * math.sqrt(1 / 12 / 4000)
@@ -281,14 +311,26 @@ def test_reset_samples_the_prior():
 
 def test_predict_moves_one_pixel_and_stays_on_the_grid():
     pf = make(num_particles=2, motion_noise=0.0).reset(torch.zeros(4, 5, 5))
-    pf.set_particles(torch.tensor([[[0.2, 2.0], [1.3, 2.4]], [[4.1, 1.0], [3.0, 0.0]],
-                                   [[2.0, 4.4], [2.0, 3.49]], [[1.0, -0.3], [1.0, 0.6]]]))
+    pf.set_particles(
+        torch.tensor(
+            [
+                [[0.2, 2.0], [1.3, 2.4]],
+                [[4.1, 1.0], [3.0, 0.0]],
+                [[2.0, 4.4], [2.0, 3.49]],
+                [[1.0, -0.3], [1.0, 0.6]],
+            ]
+        )
+    )
     before = pf.positions.clone()
     pf.predict(torch.tensor([0, 1, 2, 3]))  # N, S, E, W
-    want = torch.tensor([[[0.2, 2.0], [0.3, 2.4]],  # cell 0 going north stays put; cell 1 moves
-                         [[4.1, 1.0], [4.0, 0.0]],  # cell 4 going south stays put
-                         [[2.0, 4.4], [2.0, 4.49]],  # col 4 going east stays; col 3 moves
-                         [[1.0, -0.3], [1.0, -0.4]]])  # col 0 going west stays; col 1 moves
+    want = torch.tensor(
+        [
+            [[0.2, 2.0], [0.3, 2.4]],  # cell 0 going north stays put; cell 1 moves
+            [[4.1, 1.0], [4.0, 0.0]],  # cell 4 going south stays put
+            [[2.0, 4.4], [2.0, 4.49]],  # col 4 going east stays; col 3 moves
+            [[1.0, -0.3], [1.0, -0.4]],  # col 0 going west stays; col 1 moves
+        ]
+    )
     assert torch.allclose(pf.positions, want, atol=1e-6), (before, pf.positions)
 
 
@@ -316,14 +358,18 @@ def test_belief_rendering():
     h, w = 4, 5
     eps = 1e-3
     pf = make(num_particles=3, belief_floor=eps).reset(torch.zeros(1, h, w))
-    pf.set_particles(torch.tensor([[[0.0, 0.0], [2.4, 3.4], [2.6, 1.0]]]), torch.tensor([[5.0, 3.0, 2.0]]).log())
+    pf.set_particles(
+        torch.tensor([[[0.0, 0.0], [2.4, 3.4], [2.6, 1.0]]]), torch.tensor([[5.0, 3.0, 2.0]]).log()
+    )
     hist = torch.zeros(h, w)
     hist[0, 0], hist[2, 3], hist[3, 1] = 0.5, 0.3, 0.2
     want = (1 - eps) * hist + eps / (h * w)
     assert torch.allclose(pf.belief[0], want, atol=1e-7)
     assert pf.map_estimate().tolist() == [[0, 0]]
     pf = make(num_particles=3, belief_floor=eps, render="bilinear").reset(torch.zeros(1, h, w))
-    pf.set_particles(torch.tensor([[[0.0, 0.0], [2.4, 3.4], [2.6, 1.0]]]), torch.tensor([[5.0, 3.0, 2.0]]).log())
+    pf.set_particles(
+        torch.tensor([[[0.0, 0.0], [2.4, 3.4], [2.6, 1.0]]]), torch.tensor([[5.0, 3.0, 2.0]]).log()
+    )
     bil = torch.zeros(h, w)
     bil[0, 0] = 0.5
     bil[2, 3], bil[3, 3], bil[2, 4], bil[3, 4] = 0.3 * 0.36, 0.3 * 0.24, 0.3 * 0.24, 0.3 * 0.16
@@ -369,7 +415,7 @@ def test_degenerate_reset_restarts_from_the_prior():
     h, w = 6, 6
     prior = torch.zeros(2, h, w)
     prior[:, 4, 1] = 1.0
-    pf = make(on_degenerate="reset").reset(torch.zeros(2, h, w), prior)
+    pf = make(on_degenerate="reset", motion_noise=0.0).reset(torch.zeros(2, h, w), prior)
     ll = gaussian_map(torch.tensor([[4, 1], [4, 1]]), h, w, 1.0)
     pf.predict(torch.tensor([2, 2]))  # both move east into cell (4, 2)
     ll[1] = -math.inf
