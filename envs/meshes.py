@@ -5,14 +5,21 @@ collide like a solid block and a finger passing through the U would be stopped b
 here is therefore decomposed (CoACD, Wei et al. 2022) into a few convex parts and added to a body as
 one mesh geom per part; MuJoCo then collides the union of the parts, which follows the concavities.
 
-The 20 shapes are made in code, deterministically, at tabletop scale (footprint 9-16 cm, height
-4-12 cm), and every one of them is non-convex as seen from above (the view of the depth camera and
-the plane the fingers move in): L, U, T, E, H, S, Y, V and cross shapes, a star, a cog, a C, a ring,
-a crescent, a horseshoe, a mug with a handle, a bowl, a tray, a stepped cross and a bone.
+The 20 shapes are made in code, deterministically, at tabletop scale (footprint 10-16 cm on its
+long side and 6.4-14 cm on its short side, height 4-12 cm), and every one of them is non-convex as
+seen from above (the view of the depth camera and the plane the fingers move in): L, U, T, E, H, S,
+Y, V and cross shapes, a star, a cog, a C, a ring, a crescent, a horseshoe, an arrow, a mug with a
+handle, a tray, a stepped cross and a bone.
 
-Most shapes are "tiered prisms" (a tree of nested polygons, each raised to its own height: a hole is
-a region of height 0, a pocket a region lower than its parent, a boss one higher), built as closed
-2-manifold triangle meshes without any boolean library; the bowl is a surface of revolution.
+Every shape is a "tiered prism" (a tree of nested polygons, each raised to its own height: a hole is
+a region of height 0, a pocket a region lower than its parent, a boss one higher), built as a closed
+2-manifold triangle mesh without any boolean library.
+
+Thin round walls (a bowl, a hollow mug) are left out on purpose: CoACD cuts along axis-aligned
+planes (its ``ComputeAxesAlignedClippingPlanes``), and within 12 parts its hulls of a thin round
+wall fill the inside (measured on revolved bowls: 17-40% of the parts' volume lay outside the mesh,
+12-26% of the bowl's hollow was covered); the tray keeps a rim, with straight walls that
+axis-aligned cuts separate exactly.
 
 Decomposition is slow (seconds per mesh), so the parts are shipped in ``envs/assets/meshes/*.npz``
 and loading never runs CoACD. ``python -m envs.meshes --rebuild`` regenerates them. Each file records
@@ -31,6 +38,7 @@ import os
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,7 +72,8 @@ class MeshAsset:
 
     The frame is the object's own: resting on ``z = 0`` and centred on the origin in x and y
     (centre of the axis-aligned footprint box), so a scene places it by a position on the table
-    and a yaw.
+    and a yaw. :func:`load_mesh` caches and shares its assets: treat them as read-only (copy a
+    trimesh before changing it).
 
     Attributes:
         name: the mesh's name (one of ``MESH_NAMES`` for the shipped set).
@@ -175,7 +184,7 @@ def _bridge_holes(pts: np.ndarray, outer: list[int], holes: list[list[int]]) -> 
         m_local = max(range(len(hole)), key=lambda j: (pts[hole[j], 0], -pts[hole[j], 1]))
         m = hole[m_local]
         pm = pts[m]
-        others = [h for h in pending[i + 1 :]]
+        others = list(pending[i + 1 :])
         edge_a = [pts[ring], *[pts[h] for h in others], pts[hole]]
         edge_b = [pts[np.roll(ring, -1)], *[pts[np.roll(h, -1)] for h in others], pts[np.roll(hole, -1)]]
         idx_a = np.concatenate([np.asarray(ring), *[np.asarray(h) for h in others], np.asarray(hole)])
@@ -489,19 +498,19 @@ def _horseshoe() -> trimesh.Trimesh:
 def _mug() -> trimesh.Trimesh:
     # A filled mug: CoACD cuts only along axis-aligned planes, so a thin round wall would need far
     # more than 12 parts to keep the inside of the cup free; the handle's loop is the concavity.
-    r, y_h = 4.5, 2.0  # cup radius, half-height of the handle's root
+    r, y_h = 4.0, 2.5  # cup radius, half-width of the handle's root
     theta = np.arcsin(y_h / r)
-    cx = r + 1.5  # centre of the handle's round end
+    cx = r + 2.0  # centre of the handle's round end
     # around the cup from the handle's top root to its bottom root, then round the handle's end
     outer = np.concatenate(
         [_arc((0, 0), r, theta, 2 * np.pi - theta, 44), _arc((cx, 0), y_h, -np.pi / 2, np.pi / 2, 12)]
     )
-    hole_r = 1.3
+    hole_r = 1.7  # a 3.4 cm x 3.4 cm opening: a finger fits through with room to spare
     handle_hole = np.concatenate(
         [
-            _poly([(r + 0.35, -hole_r)]),
+            _poly([(r + 0.3, -hole_r)]),
             _arc((cx, 0), hole_r, -np.pi / 2, np.pi / 2, 9),
-            _poly([(r + 0.35, hole_r)]),
+            _poly([(r + 0.3, hole_r)]),
         ]
     )
     return _tiered_prism(_Region(outer, 9.0, (_Region(handle_hole, 0.0),)))
@@ -660,13 +669,14 @@ def decompose(
         seed=int(seed),
     )
     parts = []
+    min_volume = 1e-12 * mesh.convex_hull.volume
     for verts, _faces in pieces:
         verts = np.asarray(verts, dtype=np.float64)
         if len(verts) < 4:
             continue
         hull = trimesh.convex.convex_hull(verts)
         # a sliver with no volume cannot be a MuJoCo mesh (its inertia is undefined); skip it
-        if hull.volume > 1e-12 * max(mesh.convex_hull.volume, 1e-30):
+        if hull.volume > min_volume:
             parts.append(hull)
     if not parts:
         raise RuntimeError("decompose: CoACD returned no part with positive volume")
@@ -712,7 +722,7 @@ def read_asset_file(path: str | Path) -> tuple[MeshAsset, dict[str, str]]:
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(f"mesh asset {path}: cannot read it as an .npz file ({err})") from err
     needed = {"format", "generator_version", "name", "mesh_hash", "vertices", "faces"}
     needed |= {"part_vertices", "part_faces", "part_vertex_counts", "part_face_counts"}
@@ -743,21 +753,29 @@ def _default_settings() -> dict:
     }
 
 
+# Shapes whose optimal decomposition is much smaller than CoACD's at the default cap: the tray is a
+# floor and four walls, and CoACD at 12 parts cuts the walls into pieces that add geoms for nothing.
+_MAX_PARTS_OVERRIDE = {"tray": 6}
+
+
+def _settings_for(name: str) -> dict:
+    return {**_default_settings(), "max_parts": _MAX_PARTS_OVERRIDE.get(name, DEFAULT_MAX_PARTS)}
+
+
 def asset_path(name: str) -> Path:
     _check_name(name)
     return ASSET_DIR / f"{name}.npz"
 
 
-@functools.cache
-def load_mesh(name: str) -> MeshAsset:
-    """The shipped mesh ``name`` with its convex parts (cached; never runs CoACD).
+def load_asset(path: str | Path, name: str | None = None) -> MeshAsset:
+    """Load an asset file and check that this code's generator made it (and that it holds ``name``).
 
     Raises:
-        KeyError: ``name`` is not in ``MESH_NAMES``.
-        FileNotFoundError / ValueError: the asset is missing or was made by another generator
-            version; ``python -m envs.meshes --rebuild`` regenerates it.
+        FileNotFoundError: no file at ``path``.
+        ValueError: unreadable, incomplete, made by another ``GENERATOR_VERSION``, or holding
+            another mesh; ``python -m envs.meshes --rebuild`` regenerates the shipped set.
     """
-    path = asset_path(name)
+    path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"mesh asset {path} is missing; run `python -m envs.meshes --rebuild`")
     asset, meta = read_asset_file(path)
@@ -766,9 +784,20 @@ def load_mesh(name: str) -> MeshAsset:
             f"mesh asset {path} was made by generator {meta['generator_version']!r}, this code is "
             f"{GENERATOR_VERSION!r}; run `python -m envs.meshes --rebuild`"
         )
-    if meta["name"] != name:
+    if name is not None and meta["name"] != name:
         raise ValueError(f"mesh asset {path} holds mesh {meta['name']!r}, expected {name!r}")
     return asset
+
+
+@functools.cache
+def load_mesh(name: str) -> MeshAsset:
+    """The shipped mesh ``name`` with its convex parts (cached; never runs CoACD).
+
+    Raises:
+        KeyError: ``name`` is not in ``MESH_NAMES``.
+        FileNotFoundError / ValueError: as :func:`load_asset`.
+    """
+    return load_asset(asset_path(name), name)
 
 
 def mesh_library() -> list[MeshAsset]:
@@ -777,9 +806,12 @@ def mesh_library() -> list[MeshAsset]:
 
 
 def build_asset(name: str, **settings) -> MeshAsset:
-    """Generate mesh ``name`` and decompose it (runs CoACD: seconds)."""
+    """Generate mesh ``name`` and decompose it with its shipped settings, updated by ``settings``.
+
+    Runs CoACD (seconds); :func:`load_mesh` gives the shipped result without it.
+    """
     mesh = generate_mesh(name)
-    return MeshAsset(name=name, mesh=mesh, parts=decompose(mesh, **{**_default_settings(), **settings}))
+    return MeshAsset(name=name, mesh=mesh, parts=decompose(mesh, **{**_settings_for(name), **settings}))
 
 
 def rebuild(
@@ -793,12 +825,12 @@ def rebuild(
     names = list(MESH_NAMES if names is None else names)
     for n in names:
         _check_name(n)
-    settings = _default_settings()
     report = {}
     t_all = time.perf_counter()
     for i, n in enumerate(names):
         t0 = time.perf_counter()
-        asset = build_asset(n)
+        settings = _settings_for(n)
+        asset = build_asset(n, **settings)
         dt = time.perf_counter() - t0
         _save_npz(Path(out_dir) / f"{n}.npz", _pack(n, asset.mesh, asset.parts, settings))
         report[n] = {"parts": len(asset.parts), "seconds": dt, "hull_volume_ratio": asset.hull_volume_ratio}
@@ -856,8 +888,9 @@ def user_mesh_asset(
         raise TypeError(f"user mesh: expected a path or a trimesh.Trimesh, got {type(source).__name__}")
     _as_trimesh(raw, f"user mesh {label!r}")
     mesh = _normalise(trimesh.Trimesh(np.asarray(raw.vertices, dtype=np.float64), raw.faces, process=True))
-    if mesh.convex_hull.volume <= 0:
-        raise ValueError(f"user mesh {label!r}: it is flat (its convex hull has no volume)")
+    extents = np.ptp(mesh.vertices, axis=0)
+    if extents.min() <= 1e-6 * extents.max():
+        raise ValueError(f"user mesh {label!r}: it is flat (extents {extents.tolist()} m); expected a solid")
     settings = {**_default_settings(), "threshold": threshold, "max_parts": max_parts, "seed": seed}
     h = hashlib.sha256()
     h.update(mesh_hash(mesh).encode())
@@ -867,7 +900,7 @@ def user_mesh_asset(
     path = path / "meshes" / f"user_{h.hexdigest()[:32]}.npz"
     if path.exists():
         try:
-            asset, _ = read_asset_file(path)
+            asset = load_asset(path)
             return MeshAsset(name=label, mesh=asset.mesh, parts=asset.parts)
         except ValueError:
             pass  # a damaged cache entry is rebuilt below
@@ -880,7 +913,7 @@ def user_mesh_asset(
 # Geometry queries
 
 
-def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 512) -> np.ndarray:
+def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 256) -> np.ndarray:
     """Generalised winding number w(p) = (1 / 4 pi) sum_f Omega_f(p) of points w.r.t. a mesh.
 
     Omega_f is the signed solid angle of triangle f seen from p (Van Oosterom and Strackee):
@@ -897,19 +930,25 @@ def winding_number(mesh: trimesh.Trimesh, points: np.ndarray, chunk: int = 512) 
     tri = np.asarray(mesh.triangles, dtype=np.float64)  # (F, 3, 3)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     out = np.empty(len(pts))
+    # corner coordinates as (1, F) rows; per-component arithmetic on (n, F) blocks avoids the
+    # (n, F, 3) temporaries of np.cross / einsum, which dominate the cost otherwise
+    cx = [tri[None, :, k, 0] for k in range(3)]
+    cy = [tri[None, :, k, 1] for k in range(3)]
+    cz = [tri[None, :, k, 2] for k in range(3)]
     for s in range(0, len(pts), chunk):
-        p = pts[s : s + chunk, None, None, :]
-        r = tri[None] - p  # (n, F, 3, 3)
-        a, b, c = r[:, :, 0], r[:, :, 1], r[:, :, 2]
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        num = np.einsum("nfi,nfi->nf", a, np.cross(b, c))
-        den = (
-            la * lb * lc
-            + np.einsum("nfi,nfi->nf", a, b) * lc
-            + np.einsum("nfi,nfi->nf", a, c) * lb
-            + np.einsum("nfi,nfi->nf", b, c) * la
-        )
-        out[s : s + chunk] = np.arctan2(num, den).sum(axis=1) / (2 * np.pi)
+        px, py, pz = (pts[s : s + chunk, i : i + 1] for i in range(3))
+        ax, bx, qx = cx[0] - px, cx[1] - px, cx[2] - px
+        ay, by, qy = cy[0] - py, cy[1] - py, cy[2] - py
+        az, bz, qz = cz[0] - pz, cz[1] - pz, cz[2] - pz
+        la = np.sqrt(ax * ax + ay * ay + az * az)
+        lb = np.sqrt(bx * bx + by * by + bz * bz)
+        lq = np.sqrt(qx * qx + qy * qy + qz * qz)
+        det = ax * (by * qz - bz * qy) + ay * (bz * qx - bx * qz) + az * (bx * qy - by * qx)
+        ab = ax * bx + ay * by + az * bz
+        aq = ax * qx + ay * qy + az * qz
+        bq = bx * qx + by * qy + bz * qz
+        den = la * lb * lq + ab * lq + aq * lb + bq * la
+        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
     return out
 
 
