@@ -76,17 +76,25 @@ class FactorizedEncoding(NamedTuple):
 
 # -- building blocks -----------------------------------------------------------------------------
 def _conv_block(c_in: int, c_out: int) -> nn.Sequential:
-    """Two 3x3 convolutions with ReLU (the U-Net's unit); zero padding keeps the size."""
+    """Two 3x3 convolutions, each followed by a leaky ReLU (the U-Net's unit); zero padding keeps the size.
+
+    Leaky (slope 0.1) rather than plain ReLU: with plain ReLU, a small U-Net trained at a high learning rate
+    sometimes lost every unit of its last block (1 of 10 seeds of the synthetic test run), after which the
+    map is constant, the loss is exactly log(H W) and no gradient can revive it."""
     return nn.Sequential(
-        nn.Conv2d(c_in, c_out, 3, padding=1), nn.ReLU(inplace=True),
-        nn.Conv2d(c_out, c_out, 3, padding=1), nn.ReLU(inplace=True),
+        nn.Conv2d(c_in, c_out, 3, padding=1),
+        nn.LeakyReLU(0.1, inplace=True),
+        nn.Conv2d(c_out, c_out, 3, padding=1),
+        nn.LeakyReLU(0.1, inplace=True),
     )
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Linear(d_in, hidden), nn.ReLU(inplace=True),
-        nn.Linear(hidden, hidden), nn.ReLU(inplace=True),
+        nn.Linear(d_in, hidden),
+        nn.LeakyReLU(0.1, inplace=True),
+        nn.Linear(hidden, hidden),
+        nn.LeakyReLU(0.1, inplace=True),
         nn.Linear(hidden, d_out),
     )
 
@@ -97,7 +105,9 @@ class _Contracting(nn.Module):
     def __init__(self, base_channels: int, depth: int):
         super().__init__()
         chans = [base_channels * 2**i for i in range(depth + 1)]
-        self.levels = nn.ModuleList(_conv_block(1 if i == 0 else chans[i - 1], chans[i]) for i in range(depth))
+        self.levels = nn.ModuleList(
+            _conv_block(1 if i == 0 else chans[i - 1], chans[i]) for i in range(depth)
+        )
         self.bottom = _conv_block(chans[depth - 1], chans[depth])
 
     def forward(self, x: torch.Tensor) -> UNetEncoding:
@@ -116,7 +126,9 @@ class _Expanding(nn.Module):
     def __init__(self, base_channels: int, depth: int, out_channels: int):
         super().__init__()
         chans = [base_channels * 2**i for i in range(depth + 1)]
-        self.ups = nn.ModuleList(nn.ConvTranspose2d(chans[i + 1], chans[i], 2, stride=2) for i in reversed(range(depth)))
+        self.ups = nn.ModuleList(
+            nn.ConvTranspose2d(chans[i + 1], chans[i], 2, stride=2) for i in reversed(range(depth))
+        )
         self.blocks = nn.ModuleList(_conv_block(2 * chans[i], chans[i]) for i in reversed(range(depth)))
         self.head = nn.Conv2d(chans[0], out_channels, 1)
 
@@ -130,10 +142,17 @@ class _Expanding(nn.Module):
 class _TactileModel(nn.Module):
     """What both models share: constructor checks, input validation and the reading transform."""
 
-    def __init__(self, image_size: int, tau: int, base_channels: int, depth: int, hidden: int, obs_scale: float):
+    def __init__(
+        self, image_size: int, tau: int, base_channels: int, depth: int, hidden: int, obs_scale: float
+    ):
         super().__init__()
-        for name, v in (("image_size", image_size), ("tau", tau), ("base_channels", base_channels),
-                        ("depth", depth), ("hidden", hidden)):
+        for name, v in (
+            ("image_size", image_size),
+            ("tau", tau),
+            ("base_channels", base_channels),
+            ("depth", depth),
+            ("hidden", hidden),
+        ):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {v!r}")
         if image_size % 2**depth:
@@ -171,16 +190,22 @@ class _TactileModel(nn.Module):
         p = self._param()
         o = as_tensor(observation, "observation", device=p.device)
         check_float(o, "observation")
-        check_shape(o, "observation", (batch, None, self.tau, 2),
-                    f"(B, M, tau, 2) = ({batch}, M, {self.tau}, 2): M moves for each of the B images")
+        check_shape(
+            o,
+            "observation",
+            (batch, None, self.tau, 2),
+            f"(B, M, tau, 2) = ({batch}, M, {self.tau}, 2): M moves for each of the B images",
+        )
         check_finite(o, "observation")
         a = as_tensor(action, "action", device=p.device)
         if a.dtype == torch.bool or torch.is_floating_point(a) or torch.is_complex(a):
             raise TypeError(f"action: expected an integer (Long) tensor, got dtype {a.dtype}")
         check_shape(a, "action", tuple(o.shape[:2]), f"{tuple(o.shape[:2])}, one move per reading")
         if a.numel() and bool(((a < 0) | (a >= NUM_MOVES)).any()):
-            raise ValueError(f"action: expected values in 0..{NUM_MOVES - 1} (NORTH, SOUTH, EAST, WEST), "
-                             f"got {a.flatten().tolist()[:16]}")
+            raise ValueError(
+                f"action: expected values in 0..{NUM_MOVES - 1} (NORTH, SOUTH, EAST, WEST), "
+                f"got {a.flatten().tolist()[:16]}"
+            )
         return o.to(p.dtype), a.long()
 
     def reading_features(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -207,8 +232,12 @@ class _TactileModel(nn.Module):
         encoded on the fly).
         """
         o = as_tensor(observation, "observation")
-        check_shape(o, "observation", (None, self.tau, 2),
-                    f"(B, tau, 2) with tau={self.tau} (this model's tau), 2 fingers")
+        check_shape(
+            o,
+            "observation",
+            (None, self.tau, 2),
+            f"(B, tau, 2) with tau={self.tau} (this model's tau), 2 fingers",
+        )
         a = as_tensor(action, "action")
         if a.dim() == 0 and o.shape[0] == 1:
             a = a.reshape(1)
@@ -241,8 +270,16 @@ class UNetObservationModel(_TactileModel):
         obs_scale: reading scale in ``asinh(o / obs_scale)``.
     """
 
-    def __init__(self, image_size: int = 64, tau: int = 16, base_channels: int = 8, depth: int = 3,
-                 obs_dim: int = 32, hidden: int = 64, obs_scale: float = 1.0):
+    def __init__(
+        self,
+        image_size: int = 64,
+        tau: int = 16,
+        base_channels: int = 8,
+        depth: int = 3,
+        obs_dim: int = 32,
+        hidden: int = 64,
+        obs_scale: float = 1.0,
+    ):
         super().__init__(image_size, tau, base_channels, depth, hidden, obs_scale)
         if isinstance(obs_dim, bool) or not isinstance(obs_dim, int) or obs_dim < 1:
             raise ValueError(f"obs_dim: expected a positive integer, got {obs_dim!r}")
@@ -255,8 +292,15 @@ class UNetObservationModel(_TactileModel):
 
     @property
     def config(self) -> dict:
-        return {"image_size": self.image_size, "tau": self.tau, "base_channels": self.base_channels,
-                "depth": self.depth, "obs_dim": self.obs_dim, "hidden": self.hidden, "obs_scale": self.obs_scale}
+        return {
+            "image_size": self.image_size,
+            "tau": self.tau,
+            "base_channels": self.base_channels,
+            "depth": self.depth,
+            "obs_dim": self.obs_dim,
+            "hidden": self.hidden,
+            "obs_scale": self.obs_scale,
+        }
 
     def encode_image(self, image) -> UNetEncoding:
         """Contracting path over ``image`` ``(B, H, W)`` (values in [0, 1]); run once per episode."""
@@ -296,8 +340,16 @@ class FactorizedObservationModel(_TactileModel):
         obs_scale: reading scale in ``asinh(o / obs_scale)``.
     """
 
-    def __init__(self, image_size: int = 64, tau: int = 16, feature_dim: int = 16, base_channels: int = 8,
-                 depth: int = 3, hidden: int = 64, obs_scale: float = 1.0):
+    def __init__(
+        self,
+        image_size: int = 64,
+        tau: int = 16,
+        feature_dim: int = 16,
+        base_channels: int = 8,
+        depth: int = 3,
+        hidden: int = 64,
+        obs_scale: float = 1.0,
+    ):
         super().__init__(image_size, tau, base_channels, depth, hidden, obs_scale)
         if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 1:
             raise ValueError(f"feature_dim: expected a positive integer, got {feature_dim!r}")
@@ -308,9 +360,15 @@ class FactorizedObservationModel(_TactileModel):
 
     @property
     def config(self) -> dict:
-        return {"image_size": self.image_size, "tau": self.tau, "feature_dim": self.feature_dim,
-                "base_channels": self.base_channels, "depth": self.depth, "hidden": self.hidden,
-                "obs_scale": self.obs_scale}
+        return {
+            "image_size": self.image_size,
+            "tau": self.tau,
+            "feature_dim": self.feature_dim,
+            "base_channels": self.base_channels,
+            "depth": self.depth,
+            "hidden": self.hidden,
+            "obs_scale": self.obs_scale,
+        }
 
     def encode_image(self, image) -> FactorizedEncoding:
         """``F(I)`` ``(B, d, H*W)`` and ``b(I)`` ``(B, 1, H*W)`` for ``image`` ``(B, H, W)``; once per episode."""
