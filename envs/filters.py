@@ -1,0 +1,171 @@
+"""The belief filters the environments run, looked up by name.
+
+An environment calls ``filter.reset(depth (B, H, W))`` at the start of an episode and, after every
+one-pixel move, ``filter.step(reading (B, tau, 2) float32, commanded direction (B,) long)``. The
+``filter=`` argument of every environment is one of:
+
+* a name registered here (``available_filters()``), built by :func:`make_filter`;
+* a :class:`tactile_bayes.Filter` object, used as it is. Its batch size is whatever the environment
+  resets it with: 1 for a single environment, ``num_envs`` for ``envs.make_vec``. Do not share one
+  filter object between several environments;
+* a callable ``factory(batch_size) -> Filter``.
+
+A registered entry is a factory ``(batch_size, transition_noise, env_info) -> Filter``, where
+``env_info`` is the environment's :meth:`~envs.tabletop.TabletopEnv.filter_env_info` (image size,
+tau, camera matrices, depth mapping, finger geometry). :data:`DEFAULT_PREFERENCE` lists the names the
+environments use by default, first registered wins: the shipped learned filter ("tabletop") once it
+exists, else an analytic contact model ("analytic"), else "uniform" — an exact motion model with a
+tactile model that carries no information, which is the interim default until one of the others is
+registered.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import torch
+
+from tactile_bayes import Filter, HistogramFilter, ShiftTransition, UniformObservation
+
+FilterFactory = Callable[..., Filter]
+# torch intra-op threads while the environments run their filter (None: leave torch's setting). A
+# belief update is a handful of ops on (B, 64, 64) tensors; with 2 threads on a loaded 2-core machine
+# each op waits ~1 ms for the pool (measured: exp of a (1, 64, 64) tensor 0.8 ms with 2 threads,
+# 1.6 us with 1) and the spinning pool steals the cores from the MuJoCo rollout threads.
+FILTER_THREADS: int | None = 1
+_REGISTRY: dict[str, FilterFactory] = {}
+DEFAULT_PREFERENCE = ("tabletop", "analytic", "uniform")
+
+
+def register_filter(name: str, factory: FilterFactory, *, overwrite: bool = False) -> None:
+    """Register ``factory(batch_size=..., transition_noise=..., env_info=...) -> Filter`` under ``name``."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"register_filter: name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise TypeError(f"register_filter: factory must be callable, got {type(factory).__name__}")
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(
+            f"register_filter: {name!r} is already registered (pass overwrite=True to replace it)"
+        )
+    _REGISTRY[name] = factory
+
+
+def available_filters() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def default_filter_name() -> str:
+    """The first of :data:`DEFAULT_PREFERENCE` that is registered."""
+    for name in DEFAULT_PREFERENCE:
+        if name in _REGISTRY:
+            return name
+    raise RuntimeError(f"no default filter registered (looked for {DEFAULT_PREFERENCE})")
+
+
+def make_filter(name: str, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
+    """Build the registered filter ``name`` for ``batch_size`` environments."""
+    if name not in _REGISTRY:
+        raise ValueError(f"filter: unknown name {name!r}; registered filters are {available_filters()}")
+    filt = _REGISTRY[name](batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
+    if not isinstance(filt, Filter):
+        raise TypeError(
+            f"filter factory {name!r} returned {type(filt).__name__}, expected a tactile_bayes.Filter"
+        )
+    return filt
+
+
+def resolve_filter(spec, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
+    """The ``filter=`` argument of an environment (None, a name, a Filter, or a factory) as a Filter."""
+    if spec is None:
+        spec = default_filter_name()
+    if isinstance(spec, str):
+        return make_filter(spec, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
+    if isinstance(spec, Filter):
+        return spec
+    if callable(spec):
+        filt = spec(batch_size)
+        if not isinstance(filt, Filter):
+            raise TypeError(f"filter factory returned {type(filt).__name__}, expected a tactile_bayes.Filter")
+        return filt
+    raise TypeError(
+        f"filter: expected a registered name {available_filters()}, a tactile_bayes.Filter or a factory "
+        f"callable(batch_size) -> Filter, got {type(spec).__name__}"
+    )
+
+
+def _uniform(*, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
+    return HistogramFilter(
+        ShiftTransition(noise=transition_noise), UniformObservation(), on_degenerate="reset"
+    )
+
+
+register_filter("uniform", _uniform)
+
+
+@contextlib.contextmanager
+def filter_threads() -> Iterator[None]:
+    """Run the enclosed filter calls with :data:`FILTER_THREADS` torch threads, then restore the setting."""
+    if FILTER_THREADS is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    if before == FILTER_THREADS:
+        yield
+        return
+    torch.set_num_threads(FILTER_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+# --------------------------------------------------------------------------------------------------
+# Restarting some rows of a batched filter
+
+
+_warned_inexact = False
+
+
+def reset_rows(filt: Filter, rows: list[int], images: torch.Tensor) -> None:
+    """Restart filters ``rows`` of a batched filter on ``images[rows]`` and leave the other rows as they were.
+
+    ``images`` is ``(B, H, W)`` for the whole batch (the continuing rows' images are unchanged). A
+    vector environment whose sub-environments end at different times needs this. In order of
+    preference:
+
+    1. the filter's own ``reset_rows(rows, images)`` if it has one;
+    2. for a :class:`~tactile_bayes.HistogramFilter`: a full ``reset(images)`` (re-encoding every image),
+       then the continuing rows' log-beliefs and priors are copied back bit for bit;
+    3. otherwise ``reset(images, prior=belief)`` with the continuing rows' current beliefs as the prior,
+       which is exact only up to float rounding (a warning says so once).
+    """
+    global _warned_inexact
+    rows = sorted(int(r) for r in rows)
+    if not rows:
+        return
+    if hasattr(filt, "reset_rows"):
+        filt.reset_rows(rows, images)
+        return
+    b = images.shape[0]
+    mask = torch.zeros(b, dtype=torch.bool, device=images.device)
+    mask[rows] = True
+    if isinstance(filt, HistogramFilter) and filt._log_belief is not None and filt._log_belief.shape[0] == b:
+        keep_belief, keep_prior = filt._log_belief.clone(), filt._log_prior.clone()
+        filt.reset(images)
+        m = mask[:, None, None]
+        filt._log_belief = torch.where(m, filt._log_belief, keep_belief)
+        filt._log_prior = torch.where(m, filt._log_prior, keep_prior)
+        return
+    if not _warned_inexact:
+        warnings.warn(
+            f"{type(filt).__name__} has no reset_rows(); restarting some rows of the batch through "
+            "reset(prior=belief) changes the other rows' beliefs by float rounding",
+            stacklevel=2,
+        )
+        _warned_inexact = True
+    prior = filt.belief.clone()
+    prior[mask] = 1.0
+    filt.reset(images, prior=prior)
