@@ -86,6 +86,9 @@ class Args:
     """fraction of the scenes held out for validation"""
     val_max_episodes: int | None = None
     """validate on at most this many held-out episodes (the first ones), None = all"""
+    train_max_episodes: int | None = None
+    """train on at most this many of the training episodes (the first ones), None = all; for a model too
+    slow to see the whole collection in the time budget"""
     obs_noise: float = 0.0
     """augmentation: add N(0, obs_noise^2) to every training reading (validation readings stay clean)"""
     kernel_size: int = 3
@@ -368,6 +371,8 @@ def main(args: Args) -> dict:
     train_eps, val_eps = split_episodes(walks, args.val_fraction, args.seed)
     if args.val_max_episodes is not None:
         val_eps = val_eps[: args.val_max_episodes]
+    if args.train_max_episodes is not None:
+        train_eps = train_eps[: args.train_max_episodes]
     train_ds, val_ds = MoveDataset(walks, train_eps), MoveDataset(walks, val_eps)
     m = min(args.moves_per_group, walks.moves_per_episode)
     if m < 1:

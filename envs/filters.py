@@ -136,10 +136,9 @@ def reset_rows(filt: Filter, rows: list[int], images: torch.Tensor) -> None:
     vector environment whose sub-environments end at different times needs this. In order of
     preference:
 
-    1. the filter's own ``reset_rows(rows, images)`` if it has one;
-    2. for a :class:`~tactile_bayes.HistogramFilter`: a full ``reset(images)`` (re-encoding every image),
-       then the continuing rows' log-beliefs and priors are copied back bit for bit;
-    3. otherwise ``reset(images, prior=belief)`` with the continuing rows' current beliefs as the prior,
+    1. the filter's own ``reset_rows(rows, images)`` if it has one (:class:`~tactile_bayes.HistogramFilter`
+       does: it re-encodes only the new rows and leaves the others bit for bit);
+    2. otherwise ``reset(images, prior=belief)`` with the continuing rows' current beliefs as the prior,
        which is exact only up to float rounding (a warning says so once).
     """
     global _warned_inexact
@@ -152,13 +151,6 @@ def reset_rows(filt: Filter, rows: list[int], images: torch.Tensor) -> None:
     b = images.shape[0]
     mask = torch.zeros(b, dtype=torch.bool, device=images.device)
     mask[rows] = True
-    if isinstance(filt, HistogramFilter) and filt._log_belief is not None and filt._log_belief.shape[0] == b:
-        keep_belief, keep_prior = filt._log_belief.clone(), filt._log_prior.clone()
-        filt.reset(images)
-        m = mask[:, None, None]
-        filt._log_belief = torch.where(m, filt._log_belief, keep_belief)
-        filt._log_prior = torch.where(m, filt._log_prior, keep_prior)
-        return
     if not _warned_inexact:
         warnings.warn(
             f"{type(filt).__name__} has no reset_rows(); restarting some rows of the batch through "

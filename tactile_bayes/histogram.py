@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 import torch
 
+from ._checks import check_image
 from .base import DegenerateLikelihoodError, Filter, check_prior, normalise_log
 from .transitions import KernelTransition
 
@@ -63,6 +64,47 @@ class HistogramFilter(Filter):
             self._log_prior = check_prior(prior, image)
         self._log_belief = self._log_prior.clone()
         self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=image.device)
+        return self
+
+    def reset_rows(self, rows, image, prior=None) -> HistogramFilter:
+        """Restart only filters ``rows`` on ``image[rows]``; the other filters keep their beliefs bit for bit.
+
+        Args:
+            rows: indices of the filters to restart.
+            image: ``(B, H, W)`` for the whole batch (the continuing rows' images must be the ones they
+                were reset with; only ``image[rows]`` is encoded).
+            prior: ``(B, H, W)`` (only ``prior[rows]`` is used) or None for uniform.
+
+        A vector environment whose episodes end at different times needs this. Only the new rows'
+        images are encoded; their encodings are written into the batch's (tensors, and tuples or dicts
+        of tensors, with the batch as the leading dimension).
+        """
+        self._require_reset()
+        image = check_image(image, batch=self.batch_size)
+        if tuple(image.shape[1:]) != self.grid_shape:
+            raise ValueError(f"image: expected grid {self.grid_shape}, got {tuple(image.shape[1:])}")
+        idx = torch.as_tensor(sorted({int(r) for r in rows}), dtype=torch.long, device=image.device)
+        if idx.numel() == 0:
+            return self
+        if idx.min() < 0 or idx.max() >= self.batch_size:
+            raise ValueError(f"rows: expected indices in 0..{self.batch_size - 1}, got {idx.tolist()}")
+        new_prior = (
+            torch.full_like(image[idx], -math.log(image.shape[1] * image.shape[2]))
+            if prior is None
+            else check_prior(check_image(prior, batch=self.batch_size, name="prior")[idx], image[idx])
+        )
+        encode = getattr(self.observation_model, "encode_image", None)
+        if callable(encode):
+            self.image_encoding = _scatter_rows(self.image_encoding, encode(image[idx]), idx)
+        else:
+            self.image_encoding = image
+        self.image = image
+        self._log_prior = self._log_prior.clone()
+        self._log_prior[idx] = new_prior.to(self._log_prior.dtype)
+        self._log_belief = self._log_belief.clone()
+        self._log_belief[idx] = self._log_prior[idx]
+        self.last_degenerate = self.last_degenerate.clone()
+        self.last_degenerate[idx] = False
         return self
 
     def predict(self, action) -> HistogramFilter:
@@ -140,6 +182,26 @@ class HistogramFilter(Filter):
             f"HistogramFilter(transition={type(self.transition).__name__}, "
             f"observation_model={type(self.observation_model).__name__}, on_degenerate={self.on_degenerate!r})"
         )
+
+
+def _scatter_rows(old, new, idx: torch.Tensor):
+    """``old`` with its batch rows ``idx`` replaced by ``new``, through tensors, (named) tuples, lists, dicts."""
+    if isinstance(old, torch.Tensor):
+        out = old.clone()
+        out[idx] = new.to(out.dtype)
+        return out
+    if isinstance(old, tuple) and hasattr(old, "_fields"):
+        return type(old)(*(_scatter_rows(o, n, idx) for o, n in zip(old, new, strict=True)))
+    if isinstance(old, tuple | list):
+        return type(old)(_scatter_rows(o, n, idx) for o, n in zip(old, new, strict=True))
+    if isinstance(old, dict):
+        return {k: _scatter_rows(old[k], new[k], idx) for k in old}
+    if old == new:  # shared, non-batched parts (e.g. a grid shape)
+        return old
+    raise TypeError(
+        f"reset_rows: cannot merge an image encoding of type {type(old).__name__}; "
+        "use reset() on the whole batch instead"
+    )
 
 
 __all__ = ["HistogramFilter", "KernelTransition"]

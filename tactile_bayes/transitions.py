@@ -49,10 +49,8 @@ class KernelTransition(nn.Module):
         return self.log_kernel().exp()
 
     # -- the boundary rule ------------------------------------------------------------------------
-    def _ring(self, h: int, w: int, device, dtype) -> tuple[torch.Tensor, torch.Tensor]:
-        """Cells within ``k // 2`` of the border (flat indices ``(R,)``) and the ``(k*k, R)`` mask of the
-        displacements that leave the grid from each. Only these cells can have mass that stays put, so the
-        stay term is computed on the ring (a few hundred cells), never on the whole grid."""
+    def _off_grid(self, h: int, w: int, device, dtype) -> torch.Tensor:
+        """``(k*k, H*W)`` mask, 1 where displacement ``o`` leaves the grid from cell ``s``."""
         key = (h, w, str(device), dtype)
         if key not in self._off_grid_cache:
             r = self.kernel_size // 2
@@ -61,16 +59,28 @@ class KernelTransition(nn.Module):
             cols = torch.arange(w, device=device)[None, None, :] + d[:, None, None]  # (k, 1, W)
             off_r = (rows < 0) | (rows >= h)
             off_c = (cols < 0) | (cols >= w)
-            mask = (off_r[:, None, :, :] | off_c[None, :, :, :]).reshape(-1, h * w)  # (k*k, H*W)
-            ring = mask.any(dim=0).nonzero().flatten()
-            self._off_grid_cache[key] = (ring, mask[:, ring].to(dtype))
+            mask = off_r[:, None, :, :] | off_c[None, :, :, :]  # (k, k, H, W)
+            self._off_grid_cache[key] = mask.reshape(-1, h * w).to(dtype)
         return self._off_grid_cache[key]
 
-    def _log_stay(self, log_k: torch.Tensor, ring_mask: torch.Tensor) -> torch.Tensor:
-        """``(B, R)`` log of the mass that stays on each ring cell: log sum_{o off grid} w[o]."""
-        stay = log_k.flatten(1).exp() @ ring_mask
+    def log_stay(self, h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
+        """``(A, H, W)``: log of the probability of ending where one started, per action and cell,
+
+            log( w_a[0, 0] + sum_{o : s + o off grid} w_a[o] ),
+
+        the zero displacement plus every move that would leave the grid. It is the weight of the centre
+        tap of the prediction, which the boundary rule makes cell-dependent.
+        """
+        log_k = self.log_kernel().to(dtype)
+        if device is not None:
+            log_k = log_k.to(device)
+        k, r = self.kernel_size, self.kernel_size // 2
+        mask = self._off_grid(h, w, log_k.device, dtype)
+        kern = log_k.flatten(1).exp()
+        stay = kern[:, r * k + r, None] + kern @ mask  # (A, H*W)
         # clamp before the log so cells with nothing to keep (stay = 0) give -inf without a NaN gradient
-        return torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
+        out = torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
+        return out.reshape(-1, h, w)
 
     # -- prediction ----------------------------------------------------------------------------------
     def forward(self, log_belief: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -85,21 +95,14 @@ class KernelTransition(nn.Module):
         # several times faster than stacking them and reducing over a strided dimension.
         with torch.no_grad():
             used = torch.isfinite(log_k).flatten(1).any(dim=0).nonzero().flatten().tolist()
-        terms = []
+        terms = [log_belief + self.log_stay(h, w, log_belief.device, log_belief.dtype)[action]]
         for idx in used:
             dr, dc = idx // k - r, idx % k - r
-            if abs(dr) >= h or abs(dc) >= w:
+            if (dr == 0 and dc == 0) or abs(dr) >= h or abs(dc) >= w:
                 continue
             src = log_belief[:, max(-dr, 0) : h + min(-dr, 0), max(-dc, 0) : w + min(-dc, 0)]
             shifted = F.pad(src, (max(dc, 0), max(-dc, 0), max(dr, 0), max(-dr, 0)), value=-math.inf)
             terms.append(shifted + log_k[:, idx // k, idx % k, None, None])
-        # the mass that stays because its move would leave the grid: nonzero only on the border ring
-        ring, ring_mask = self._ring(h, w, log_belief.device, log_belief.dtype)
-        stay = torch.full_like(log_belief, -math.inf)
-        stay.view(b, h * w)[:, ring] = log_belief.reshape(b, h * w)[:, ring] + self._log_stay(
-            log_k, ring_mask
-        )
-        terms.append(stay)
         return _logsumexp_terms(terms)
 
     def log_prob(
@@ -119,18 +122,8 @@ class KernelTransition(nn.Module):
         idx = ((off[:, 0] + r) * self.kernel_size + (off[:, 1] + r)).clamp(0, self.kernel_size**2 - 1)
         lp = log_k.flatten(1).gather(1, idx[:, None])[:, 0]
         lp = torch.where(inside, lp, torch.full_like(lp, -math.inf))
-        ring, ring_mask = self._ring(h, w, pixel.device, log_k.dtype)
-        # position of each pixel in the ring (interior cells get a zero mask column)
-        where = torch.full((h * w,), -1, dtype=torch.long, device=pixel.device)
-        where[ring] = torch.arange(ring.numel(), device=pixel.device)
-        pos = where[pixel[:, 0].long() * w + pixel[:, 1].long()]
-        cols = torch.cat([ring_mask, torch.zeros_like(ring_mask[:, :1])], dim=1)[
-            :, pos
-        ]  # (k*k, N), -1 -> zeros
-        stay = (log_k.flatten(1).exp() * cols.T).sum(dim=1)
-        log_stay = torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
-        still = (off == 0).all(dim=1)
-        return torch.where(still, torch.logaddexp(lp, log_stay), lp)
+        stay = self.log_stay(h, w, pixel.device, log_k.dtype)[action, pixel[:, 0].long(), pixel[:, 1].long()]
+        return torch.where((off == 0).all(dim=1), stay, lp)
 
     @property
     def config(self) -> dict:
@@ -170,6 +163,13 @@ class ShiftTransition(KernelTransition):
 
     def log_kernel(self) -> torch.Tensor:
         return self._log_kernel
+
+    def log_stay(self, h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
+        # the kernel is a constant: compute the boundary map once per grid
+        key = ("stay", h, w, str(device), dtype)
+        if key not in self._off_grid_cache:
+            self._off_grid_cache[key] = super().log_stay(h, w, device, dtype)
+        return self._off_grid_cache[key]
 
     @property
     def config(self) -> dict:

@@ -273,3 +273,30 @@ def test_shift_transition_is_a_conv_transition_special_case():
         conv.logits.copy_(shift.log_kernel().clamp_min(-1e4))
     lb = torch.log_softmax(torch.randn(4, 6, 6).flatten(1), 1).reshape(4, 6, 6)
     torch.testing.assert_close(conv(lb, torch.arange(4)), shift(lb, torch.arange(4)), atol=1e-5, rtol=0)
+
+
+def test_reset_rows_restarts_only_those_rows():
+    from tactile_bayes.models import FactorizedObservationModel
+
+    torch.manual_seed(0)
+    model = FactorizedObservationModel(image_size=16, tau=4, feature_dim=4, base_channels=4, depth=2).eval()
+    f = HistogramFilter(ShiftTransition(0.1), model)
+    img = torch.rand(3, 16, 16)
+    obs = torch.randn(3, 4, 2)
+    with torch.no_grad():
+        f.reset(img)
+        for t in range(3):
+            f.step(obs, torch.tensor([t % 4, 1, 2]))
+        before = f.log_belief.clone()
+        enc_before = f.image_encoding.features.clone()
+        img2 = img.clone()
+        img2[1] = torch.rand(16, 16)
+        prior = torch.rand(3, 16, 16)
+        f.reset_rows([1], img2, prior=prior)
+        assert torch.equal(f.log_belief[[0, 2]], before[[0, 2]])
+        assert torch.equal(f.image_encoding.features[[0, 2]], enc_before[[0, 2]])
+        torch.testing.assert_close(f.belief[1], prior[1] / prior[1].sum())
+        fresh = model.encode_image(img2[1:2]).features
+        torch.testing.assert_close(f.image_encoding.features[1:2], fresh)
+    with pytest.raises(ValueError, match="rows"):
+        f.reset_rows([5], img2)

@@ -1,0 +1,247 @@
+"""Run the same random walks through every filter and compare them.
+
+    python -m analysis.filter_eval --scene uncluttered --episodes 200 --seed 100000 --json results/filters_uncluttered.json
+
+Each episode is a random walk of 32 actions = 160 one-pixel moves (:mod:`analysis.walks`; random
+actions that keep the gripper on the table), recorded once and replayed through every filter, so all
+filters see identical readings. Filters:
+
+* ``learned-factorized``, ``learned-unet``: HistogramFilter with the trained ConvTransition and the
+  factorized / U-Net observation model (``--factorized`` / ``--unet`` pretrained directories).
+* ``particle``, ``kalman``, ``ukf``: the comparators, given the *same* learned observation model (the
+  factorized one), so the comparison isolates the belief representation.
+* ``oracle``: HistogramFilter with the exact motion model and :class:`envs.oracle.SimulatedObservationModel`
+  (expected readings measured in the simulator on the episode's own scene). Not deployable: an upper
+  reference for what image-conditioned models could reach.
+* ``uniform``: never updates; the no-information baseline.
+
+Written JSON: ``{"scene", "episodes", "seed", "filters": {NAME: {"success", "l1_error", "nll",
+"update_ms", "success_curve", "calibration", "entropy"}}, "command", ...}`` where success = fraction
+of episodes whose MAP cell is within L1 <= 1 of the truth after the last move, l1_error = mean final
+L1 error (pixels), nll = mean -log belief(true cell) (capped at 50 nats), update_ms = mean wall time of
+one batched ``step`` (predict + update) for ``--batch`` episodes at once, success_curve[k] = success
+after action k (k = 0 is the prior), calibration = coverage of the 50/90/95 % credible regions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+import tactile_bayes as tb
+from tactile_bayes import metrics
+
+from .walks import MOVES_PER_ACTION, generate_walks
+
+ALL_FILTERS = ("learned-factorized", "learned-unet", "particle", "kalman", "ukf", "oracle", "uniform")
+
+
+@dataclasses.dataclass
+class Args:
+    scene: str = "uncluttered"
+    """scene preset of the walks: uncluttered, cluttered or mesh"""
+    episodes: int = 200
+    """number of walks"""
+    seed: int = 100_000
+    """walk i uses environment seed seed + i (keep it away from the training seeds 0..N)"""
+    filters: str = ",".join(ALL_FILTERS)
+    """comma-separated filters to run (see the module docstring)"""
+    json: Path | None = None
+    """write the results here"""
+    factorized: str = "tabletop"
+    """learned factorized filter: a shipped name (tactile_bayes.available_pretrained()) or a directory"""
+    unet: str = "runs/unet/filter"
+    """learned U-Net filter: a shipped name or a directory"""
+    batch: int = 50
+    """episodes run through a filter at once (the B of every update)"""
+    particles: int = 1000
+    """particles per episode for the particle filter"""
+    transition_noise: float = 0.0
+    """transition noise of the walks (and of the oracle's exact motion model)"""
+    observation_noise: float = 0.0
+    """std of Gaussian noise on the tactile readings of the walks"""
+    actions: int = 32
+    """actions per walk (5 pixel moves each)"""
+    threads: int = 1
+    """torch intra-op threads"""
+
+
+def load_filter(name_or_path: str) -> tb.HistogramFilter:
+    if name_or_path in tb.available_pretrained():
+        return tb.load_pretrained(name_or_path)
+    return tb.HistogramFilter.from_pretrained(name_or_path)
+
+
+def build_filter(name: str, args: Args, walks: dict):
+    """A filter, or for the oracle a function ``slice of episodes -> filter``."""
+    if name == "learned-factorized":
+        return load_filter(args.factorized)
+    if name == "learned-unet":
+        return load_filter(args.unet)
+    if name in ("particle", "kalman", "ukf"):
+        obs = load_filter(args.factorized).observation_model
+        if name == "particle":
+            return tb.ParticleFilter(
+                obs,
+                num_particles=args.particles,
+                transition_noise=args.transition_noise,
+                generator=torch.Generator().manual_seed(args.seed),
+                on_degenerate="reset",
+            )
+        cls = tb.KalmanFilter if name == "kalman" else tb.UnscentedKalmanFilter
+        return cls(obs, transition_noise=args.transition_noise, on_degenerate="reset")
+    if name == "uniform":
+        return tb.HistogramFilter(tb.ShiftTransition(args.transition_noise), tb.UniformObservation())
+    if name == "oracle":
+        from envs.oracle import SimulatedObservationModel
+
+        def per_batch(sl: slice) -> tb.Filter:
+            # the oracle's likelihood belongs to the episodes' own scenes: one model per batch of walks
+            model = SimulatedObservationModel.from_seeds(
+                args.scene,
+                walks["seeds"][sl].tolist(),
+                image_size=walks["depth"].shape[-1],
+                tau=walks["tactile"].shape[-2],
+            )
+            return tb.HistogramFilter(tb.ShiftTransition(args.transition_noise), model, on_degenerate="reset")
+
+        return per_batch
+    raise ValueError(f"unknown filter {name!r}; choose from {ALL_FILTERS}")
+
+
+def run_filter(name: str, built, walks: dict, args: Args) -> dict:
+    """Replay every walk through ``filt`` in batches; per-episode final metrics and a success curve."""
+    e, t = walks["actions"].shape
+    finals = {
+        "success": [],
+        "l1": [],
+        "nll": [],
+        "entropy": [],
+        "cal": {q: [] for q in metrics.DEFAULT_LEVELS},
+    }
+    curve = np.zeros(t // MOVES_PER_ACTION + 1)
+    step_times = []
+    bar = tqdm(total=e * t, desc=f"{name:18s}", unit="move", leave=False)
+    for lo in range(0, e, args.batch):
+        sl = slice(lo, min(lo + args.batch, e))
+        n = sl.stop - sl.start
+        depth = torch.from_numpy(walks["depth"][sl])
+        pixels = torch.from_numpy(walks["pixels"][sl].astype(np.int64))
+        acts = torch.from_numpy(walks["actions"][sl].astype(np.int64))
+        tact = torch.from_numpy(walks["tactile"][sl])
+        filt = built(sl) if callable(built) and not isinstance(built, tb.Filter) else built
+        with torch.inference_mode():
+            filt.reset(depth)
+            curve[0] += metrics.success(filt.map_estimate(), pixels[:, 0]).sum().item()
+            for k in range(t):
+                if name != "uniform":  # the no-information baseline never updates
+                    t0 = time.perf_counter()
+                    filt.step(tact[:, k], acts[:, k])
+                    step_times.append(time.perf_counter() - t0)
+                if (k + 1) % MOVES_PER_ACTION == 0:
+                    est = filt.map_estimate()
+                    curve[(k + 1) // MOVES_PER_ACTION] += metrics.success(est, pixels[:, k + 1]).sum().item()
+                bar.update(n)
+            truth = pixels[:, -1]
+            est = filt.map_estimate()
+            bel, lb = filt.belief, filt.log_belief
+            finals["success"].append(metrics.success(est, truth).numpy())
+            finals["l1"].append(metrics.l1_error(est, truth).numpy())
+            finals["nll"].append(metrics.nll(lb, truth).numpy())
+            finals["entropy"].append(metrics.entropy(bel).numpy())
+            for q, inside in metrics.calibration(bel, truth).items():
+                finals["cal"][q].append(inside.numpy())
+    bar.close()
+    cat = {k: np.concatenate(v) for k, v in finals.items() if k != "cal"}
+    succ = cat["success"].astype(float)
+    return {
+        "success": float(succ.mean()),
+        "success_stderr": float(succ.std(ddof=1) / math.sqrt(len(succ))) if len(succ) > 1 else None,
+        "l1_error": float(cat["l1"].mean()),
+        "nll": float(cat["nll"].mean()),
+        "entropy": float(cat["entropy"].mean()),
+        "update_ms": float(np.mean(step_times) * 1e3) if step_times else 0.0,
+        "update_batch": args.batch,
+        "success_curve": (curve / e).round(4).tolist(),
+        "calibration": {f"{q:g}": float(np.concatenate(v).mean()) for q, v in finals["cal"].items()},
+    }
+
+
+def record_walks(args: Args) -> dict:
+    recs = list(
+        tqdm(
+            generate_walks(
+                args.scene,
+                args.episodes,
+                args.seed,
+                actions=args.actions,
+                transition_noise=args.transition_noise,
+                observation_noise=args.observation_noise,
+            ),
+            total=args.episodes,
+            desc=f"walks {args.scene}",
+            unit="ep",
+        )
+    )
+    return {k: np.stack([r[k] for r in recs]) for k in recs[0]}
+
+
+def atomic_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(obj, fh, indent=2)
+    os.replace(tmp, path)
+
+
+def main(args: Args) -> dict:
+    torch.set_num_threads(args.threads)
+    names = [n.strip() for n in args.filters.split(",") if n.strip()]
+    unknown = [n for n in names if n not in ALL_FILTERS]
+    if unknown:
+        raise SystemExit(f"unknown filters {unknown}; choose from {list(ALL_FILTERS)}")
+    t0 = time.perf_counter()
+    walks = record_walks(args)
+    walk_s = time.perf_counter() - t0
+    result = {
+        "scene": args.scene,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "moves_per_episode": int(walks["actions"].shape[1]),
+        "transition_noise": args.transition_noise,
+        "observation_noise": args.observation_noise,
+        "filters": {},
+        "command": "python -m analysis.filter_eval " + " ".join(sys.argv[1:]),
+        "hardware": {"machine": platform.machine(), "torch_threads": args.threads, "cpus": os.cpu_count()},
+        "walk_seconds": round(walk_s, 1),
+    }
+    for name in names:
+        t1 = time.perf_counter()
+        filt = build_filter(name, args, walks)
+        res = run_filter(name, filt, walks, args)
+        res["seconds"] = round(time.perf_counter() - t1, 1)
+        result["filters"][name] = res
+        print(
+            f"{args.scene:12s} {name:18s} success {res['success']:.3f}  L1 {res['l1_error']:6.2f}  "
+            f"NLL {res['nll']:6.2f}  update {res['update_ms']:7.3f} ms (B={args.batch})",
+            flush=True,
+        )
+        if args.json:
+            atomic_json(args.json, result)  # after every filter: a crash keeps what was measured
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

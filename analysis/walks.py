@@ -1,0 +1,117 @@
+"""Random-walk episodes from the tabletop simulator: the data every filter is trained and judged on.
+
+A walk is ``actions`` agent actions (default 32, the localisation horizon) of 5 one-pixel moves each,
+with the actions drawn uniformly among those whose five moves keep the gripper's pixel on the image
+(the policy sees the true pixel: it is a data-collection policy, not an agent). The episode's scene,
+start pixel and noise come from ``envs``' own seeding, so walk ``i`` of seed ``S`` is the episode that
+``gym.make(..., record=True).reset(seed=S + i)`` starts, and any walk can be replayed from its seed.
+
+Walks are simulated ``num_envs`` at a time by the batched core behind ``envs.make_vec`` (one
+``mujoco.rollout`` call per action for all of them). The environments' own belief filter is not
+needed here, so it is the cheapest one ("uniform"); filters are run on the recorded walks afterwards.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from tactile_bayes.actions import MOVE_DELTAS, NUM_MOVES
+
+MOVES_PER_ACTION = 5
+_DELTAS = np.array(MOVE_DELTAS, dtype=np.int64)
+
+
+def on_table_actions(pixel: np.ndarray, image_size: int, margin: int = 0) -> np.ndarray:
+    """Actions whose 5 one-pixel moves keep ``pixel`` inside ``[margin, image_size - 1 - margin]``."""
+    end = pixel[None, :] + MOVES_PER_ACTION * _DELTAS
+    ok = ((end >= margin) & (end <= image_size - 1 - margin)).all(axis=1)
+    return np.flatnonzero(ok)
+
+
+def generate_walks(
+    scene="uncluttered",
+    episodes: int = 8,
+    seed: int = 0,
+    *,
+    actions: int = 32,
+    num_envs: int = 8,
+    transition_noise: float = 0.0,
+    observation_noise: float = 0.0,
+    depth_noise=None,
+    image_size: int = 64,
+    tau: int = 16,
+    first_episode: int = 0,
+) -> Iterator[dict[str, np.ndarray]]:
+    """Yield one record per episode, in episode order (see :mod:`analysis.dataset` for the arrays).
+
+    Episode ``i`` (``first_episode <= i < episodes``) uses the environment seed ``seed + i`` and an
+    action stream seeded by ``(seed, i)``. A walk that transition noise pushes off the image (the
+    environment then ends it) is replaced by the next candidate seed ``seed + i + k * episodes``, so
+    every yielded walk has exactly ``actions * 5`` moves.
+    """
+    from envs.tabletop import TabletopCore
+
+    if episodes < 0 or first_episode < 0:
+        raise ValueError(f"episodes and first_episode must be >= 0, got {episodes}, {first_episode}")
+    core = TabletopCore(
+        num_envs=max(1, min(num_envs, episodes - first_episode)),
+        task="walk",
+        scene=scene,
+        filter="uniform",
+        transition_noise=transition_noise,
+        observation_noise=observation_noise,
+        depth_noise=depth_noise,
+        image_size=image_size,
+        tau=tau,
+        max_steps=actions,
+        record=True,
+    )
+    try:
+        todo = list(range(first_episode, episodes))
+        while todo:
+            batch, todo = todo[: core.num_envs], todo[core.num_envs :]
+            yield from _walk_batch(core, batch, seed, episodes, actions, image_size)
+    finally:
+        core.close()
+
+
+def _walk_batch(core, batch: list[int], seed: int, episodes: int, actions: int, image_size: int):
+    rows = list(range(len(batch)))
+    attempt = dict.fromkeys(rows, 0)
+    done: dict[int, dict] = {}
+    # the batched filter needs every row started: rows beyond a short last batch idle on a dummy episode
+    idle = list(range(len(batch), core.num_envs))
+    first = True
+    while len(done) < len(batch):
+        pending = [r for r in rows if r not in done]
+        env_seeds = {r: seed + batch[r] + attempt[r] * episodes for r in pending}
+        reset_rows = pending + (idle if first else [])
+        seeds = [env_seeds.get(r, seed) for r in reset_rows]
+        core.reset(reset_rows, [seeding.np_random(s)[0] for s in seeds])
+        first = False
+        policy = {r: np.random.default_rng([seed, batch[r], attempt[r]]) for r in pending}
+        left = set()
+        for _ in range(actions):
+            act = np.zeros(core.num_envs, np.int64)
+            live = [r for r in pending if r not in left]
+            if not live:
+                break
+            for r in live:
+                choices = on_table_actions(core.rows[r].pixel, image_size)
+                act[r] = policy[r].choice(choices) if len(choices) else policy[r].integers(NUM_MOVES)
+            out = core.step(act, active=live)
+            for r in live:
+                if out["terminated"][r] or "sim_error" in out["infos"][r]:
+                    left.add(r)
+        for r in pending:
+            if r in left:
+                attempt[r] += 1
+                continue
+            rec = core.episode_record(r)
+            rec["seeds"] = np.int64(env_seeds[r])
+            done[r] = rec
+    for r in rows:
+        yield done[r]
