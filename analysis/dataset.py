@@ -49,9 +49,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +58,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tactile_bayes._io import atomic_write
 from tactile_bayes.actions import MOVE_DELTAS, NUM_MOVES
 
 FORMAT = "tactile-bayes-walks"
@@ -85,23 +84,6 @@ class DatasetError(ValueError):
 
 def shard_name(index: int) -> str:
     return f"shard_{index:05d}.npz"
-
-
-def atomic_write_bytes(path: Path, write) -> None:
-    """Call ``write(fileobj)`` on a temporary file beside ``path``, fsync it and rename it into place, so a
-    crash leaves either the old file or the complete new one, never a partial one under ``path``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # -- meta ---------------------------------------------------------------------------------------
@@ -141,7 +123,7 @@ def write_meta(directory, meta: dict) -> Path:
     _check_meta(meta, "meta")
     blob = json.dumps(meta, indent=2, sort_keys=True).encode()
     path = directory / META_NAME
-    atomic_write_bytes(path, lambda fh: fh.write(blob))
+    atomic_write(path, blob)
     return path
 
 
@@ -251,7 +233,7 @@ def write_shard(directory, index: int, arrays: dict[str, np.ndarray]) -> Path:
             raise DatasetError(f"{k!r}: values [{a.min()}, {a.max()}] do not fit {FIELDS[k][1]}")
     canon = _validate_arrays(dict(arrays), f"shard {index}")
     path = directory / shard_name(int(index))
-    atomic_write_bytes(path, lambda fh: np.savez_compressed(fh, **canon))
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **canon))
     return path
 
 

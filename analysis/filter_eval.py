@@ -1,6 +1,6 @@
 """Run the same random walks through every filter and compare them.
 
-    python -m analysis.filter_eval --scene uncluttered --episodes 200 --seed 100000 --json results/filters_uncluttered.json
+    python -m analysis.filter_eval --scene uncluttered --episodes 200 --json results/filters_uncluttered.json
 
 Each episode is a random walk of 32 actions = 160 one-pixel moves (:mod:`analysis.walks`; random
 actions that keep the gripper on the table), recorded once and replayed through every filter, so all
@@ -31,7 +31,6 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -42,6 +41,7 @@ from tqdm import tqdm
 
 import tactile_bayes as tb
 from tactile_bayes import metrics
+from tactile_bayes._io import atomic_write
 
 from .walks import MOVES_PER_ACTION, generate_walks
 
@@ -198,14 +198,6 @@ def record_walks(args: Args) -> dict:
     return {k: np.stack([r[k] for r in recs]) for k in recs[0]}
 
 
-def atomic_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=2)
-    os.replace(tmp, path)
-
-
 def main(args: Args) -> dict:
     torch.set_num_threads(args.threads)
     names = [n.strip() for n in args.filters.split(",") if n.strip()]
@@ -239,7 +231,9 @@ def main(args: Args) -> dict:
             flush=True,
         )
         if args.json:
-            atomic_json(args.json, result)  # after every filter: a crash keeps what was measured
+            atomic_write(
+                args.json, json.dumps(result, indent=2).encode()
+            )  # after every filter: a crash keeps what was measured
     return result
 
 

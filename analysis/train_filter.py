@@ -44,7 +44,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from analysis.dataset import MoveDataset, Walks, atomic_write_bytes, load_walks, split_episodes
+from analysis.dataset import MoveDataset, Walks, load_walks, split_episodes
+from tactile_bayes._io import atomic_write
 from tactile_bayes.histogram import HistogramFilter
 from tactile_bayes.models import FactorizedObservationModel, UNetObservationModel
 from tactile_bayes.transitions import ConvTransition
@@ -255,7 +256,7 @@ def save_checkpoint(out: Path, tensors: dict[str, torch.Tensor], state: dict) ->
 
     blob = save({k: v.contiguous() for k, v in tensors.items()})
     name = f"checkpoint-{state['step']:09d}.safetensors"
-    atomic_write_bytes(out / name, lambda fh: fh.write(blob))
+    atomic_write(out / name, blob)
     state = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
@@ -264,7 +265,7 @@ def save_checkpoint(out: Path, tensors: dict[str, torch.Tensor], state: dict) ->
         "weights_sha256": hashlib.sha256(blob).hexdigest(),
     }
     text = json.dumps(state, indent=2, sort_keys=True).encode()
-    atomic_write_bytes(out / CHECKPOINT_JSON, lambda fh: fh.write(text))
+    atomic_write(out / CHECKPOINT_JSON, text)
     for old in out.glob("checkpoint-*.safetensors"):
         if old.name != name:
             old.unlink()
@@ -585,7 +586,7 @@ def main(args: Args) -> dict:
         },
     )
     text = json.dumps(summary, indent=2, sort_keys=True).encode()
-    atomic_write_bytes(out / "train_summary.json", lambda fh: fh.write(text))
+    atomic_write(out / "train_summary.json", text)
     return summary
 
 

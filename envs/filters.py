@@ -105,6 +105,40 @@ def _uniform(*, batch_size: int, transition_noise: float, env_info: dict[str, An
 register_filter("uniform", _uniform)
 
 
+def _shipped(name: str) -> FilterFactory:
+    def factory(*, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
+        from tactile_bayes import ShiftTransition as Shift
+        from tactile_bayes import load_pretrained
+
+        filt = load_pretrained(name, on_degenerate="reset")
+        cfg = getattr(filt.observation_model, "config", {})
+        for key in ("image_size", "tau"):
+            if key in cfg and cfg[key] != env_info[key]:
+                raise ValueError(
+                    f"filter {name!r} was trained for {key}={cfg[key]}, the environment has {key}={env_info[key]}; "
+                    f"pass filter='uniform' or a filter of your own for this setting"
+                )
+        if transition_noise > 0:
+            # The shipped f_T was fitted on noise-free moves; with a known transition noise the exact
+            # motion model is the right one (the learned likelihood is kept).
+            filt.transition = Shift(noise=transition_noise)
+        return filt
+
+    return factory
+
+
+def register_shipped_filters() -> None:
+    """Register every filter shipped inside tactile_bayes (``tactile_bayes.available_pretrained()``)."""
+    from tactile_bayes import available_pretrained
+
+    for name in available_pretrained():
+        if name not in _REGISTRY:
+            register_filter(name, _shipped(name))
+
+
+register_shipped_filters()
+
+
 @contextlib.contextmanager
 def filter_threads() -> Iterator[None]:
     """Run the enclosed filter calls with :data:`FILTER_THREADS` torch threads, then restore the setting."""

@@ -36,7 +36,6 @@ import functools
 import hashlib
 import os
 import sys
-import tempfile
 import time
 import zipfile
 from collections.abc import Callable, Sequence
@@ -45,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from tactile_bayes._io import atomic_write
 
 # Bump whenever a generator, the prism builder or the default decomposition settings change: the
 # shipped assets then fail to load until ``python -m envs.meshes --rebuild`` is run.
@@ -705,15 +706,7 @@ def _pack(name: str, mesh: trimesh.Trimesh, parts: list[trimesh.Trimesh], settin
 
 def _save_npz(path: Path, arrays: dict) -> None:
     """Write atomically, so an interrupted rebuild never leaves a truncated asset."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
 def read_asset_file(path: str | Path) -> tuple[MeshAsset, dict[str, str]]:

@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
+
+from ._io import atomic_write
 
 FORMAT = "tactile-bayes-pretrained"
 FORMAT_VERSION = 1
@@ -81,20 +81,6 @@ def _spec(module: nn.Module, role: str) -> dict[str, Any]:
     return {"type": name, "config": config}
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_pretrained(obj, path, metadata: dict | None = None) -> Path:
     """Write ``obj`` (a :class:`HistogramFilter` or a registered ``nn.Module``) to directory ``path``.
 
@@ -125,8 +111,8 @@ def save_pretrained(obj, path, metadata: dict | None = None) -> Path:
     blob = save(tensors)
     config["weights_sha256"] = hashlib.sha256(blob).hexdigest()
     config["metadata"] = metadata or {}
-    _atomic_write(path / WEIGHTS_NAME, blob)
-    _atomic_write(path / CONFIG_NAME, json.dumps(config, indent=2, sort_keys=True).encode())
+    atomic_write(path / WEIGHTS_NAME, blob)
+    atomic_write(path / CONFIG_NAME, json.dumps(config, indent=2, sort_keys=True).encode())
     return path
 
 

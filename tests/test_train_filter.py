@@ -22,7 +22,6 @@ from safetensors.torch import load_file
 from analysis.dataset import (
     DatasetError,
     MoveDataset,
-    atomic_write_bytes,
     load_walks,
     read_meta,
     read_shard,
@@ -33,6 +32,7 @@ from analysis.dataset import (
 )
 from analysis.train_filter import Args, CheckpointError, load_checkpoint, main
 from tactile_bayes import HistogramFilter
+from tactile_bayes._io import atomic_write
 from tactile_bayes.actions import MOVE_DELTAS
 from tactile_bayes.models import FactorizedObservationModel, UNetObservationModel
 
@@ -170,7 +170,7 @@ def test_atomic_write_leaves_old_file_on_a_crash(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        atomic_write_bytes(target, crash)
+        atomic_write(target, crash)
     assert target.read_bytes() == b"old"
     assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
 
