@@ -31,9 +31,21 @@ class HistogramFilter(Filter):
         on_degenerate: what an update whose likelihood is -inf on every cell the prediction allows does:
             ``"raise"`` a :class:`DegenerateLikelihoodError` naming the filters (default), or ``"reset"``
             those filters to their prior (the others are updated normally).
+        likelihood_scale: ``beta`` of a tempered update ``bel_t = eta * f_O^beta * f_T(bel_{t-1})``
+            (default 1: the exact Bayes filter). A learned f_O is fitted to single moves; successive
+            readings along a path are not independent given the pixel, so multiplying 160 of them makes
+            the belief overconfident. ``beta < 1`` fitted on held-out walks (``analysis.calibrate_filter``)
+            corrects that; it is saved with the filter.
     """
 
-    def __init__(self, transition, observation_model, *, on_degenerate: Literal["raise", "reset"] = "raise"):
+    def __init__(
+        self,
+        transition,
+        observation_model,
+        *,
+        on_degenerate: Literal["raise", "reset"] = "raise",
+        likelihood_scale: float = 1.0,
+    ):
         if on_degenerate not in ("raise", "reset"):
             raise ValueError(f"on_degenerate: expected 'raise' or 'reset', got {on_degenerate!r}")
         if not callable(transition):
@@ -43,9 +55,13 @@ class HistogramFilter(Filter):
                 f"observation_model: expected a callable (observation, action, image) -> (B,H,W), "
                 f"got {type(observation_model).__name__}"
             )
+        likelihood_scale = float(likelihood_scale)
+        if not (0.0 < likelihood_scale < math.inf):
+            raise ValueError(f"likelihood_scale: expected a positive finite number, got {likelihood_scale}")
         self.transition = transition
         self.observation_model = observation_model
         self.on_degenerate = on_degenerate
+        self.likelihood_scale = likelihood_scale
         self._log_belief: torch.Tensor | None = None
         self._log_prior: torch.Tensor | None = None
         self.last_degenerate: torch.Tensor | None = None
@@ -116,8 +132,10 @@ class HistogramFilter(Filter):
         return self
 
     def update(self, observation: Any, action) -> HistogramFilter:
-        """``log bel = log f_O(o, a, I) + log bel' - logsumexp(log f_O + log bel')``."""
+        """``log bel = beta log f_O(o, a, I) + log bel' - logsumexp(beta log f_O + log bel')``."""
         loglik = self._log_likelihood(observation, action).to(self._log_belief.dtype)
+        if self.likelihood_scale != 1.0:
+            loglik = loglik * self.likelihood_scale
         posterior, log_z = normalise_log(loglik + self._log_belief)
         bad = ~torch.isfinite(log_z)
         self.last_degenerate = bad

@@ -98,7 +98,11 @@ def save_pretrained(obj, path, metadata: dict | None = None) -> Path:
     config: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION}
     if isinstance(obj, HistogramFilter):
         config["kind"] = "filter"
-        config["filter"] = {"type": "HistogramFilter", "on_degenerate": obj.on_degenerate}
+        config["filter"] = {
+            "type": "HistogramFilter",
+            "on_degenerate": obj.on_degenerate,
+            "likelihood_scale": obj.likelihood_scale,
+        }
         for role, module in (("transition", obj.transition), ("observation", obj.observation_model)):
             config[role] = _spec(module, role)
             for k, v in module.state_dict().items():
@@ -213,8 +217,16 @@ def from_pretrained(path, *, kind: str | None = None):
         observation = _build(config.get("observation"), "observation", path)
         _load_state(transition, tensors, "transition.", path)
         _load_state(observation, tensors, "observation.", path)
-        on_degenerate = (config.get("filter") or {}).get("on_degenerate", "raise")
-        return HistogramFilter(transition.eval(), observation.eval(), on_degenerate=on_degenerate)
+        fcfg = config.get("filter") or {}
+        try:
+            return HistogramFilter(
+                transition.eval(),
+                observation.eval(),
+                on_degenerate=fcfg.get("on_degenerate", "raise"),
+                likelihood_scale=fcfg.get("likelihood_scale", 1.0),
+            )
+        except (TypeError, ValueError) as err:
+            raise PretrainedError(f"{path}: bad 'filter' settings {fcfg}: {err}") from err
     if got == "model":
         model = _build(config.get("model"), "model", path)
         _load_state(model, tensors, "model.", path)

@@ -50,14 +50,39 @@ def test_collect_resumes_to_the_same_data(tmp_path):
         collect.main(collect.Args(**{**vars(args), "seed": 4}))
 
 
+def test_calibrate_filter_picks_a_scale_and_saves_it(tmp_path):
+    from analysis import calibrate_filter
+
+    collect.main(collect.Args(out=tmp_path / "d", episodes=4, shard_size=4, actions=3, num_envs=4, seed=1))
+    torch.manual_seed(0)
+    model = FactorizedObservationModel(image_size=64, tau=16, feature_dim=4, base_channels=4, depth=2)
+    tb.HistogramFilter(tb.ConvTransition(), model).save_pretrained(tmp_path / "f")
+    rep = calibrate_filter.main(
+        calibrate_filter.Args(filter=tmp_path / "f", data=tmp_path / "d", scales=(0.1, 1.0), val_fraction=0.5)
+    )
+    assert rep["chosen_likelihood_scale"] in (0.1, 1.0)
+    best = min(rep["table"].values(), key=lambda r: r["mean_nll"])
+    assert rep["table"][f"{rep['chosen_likelihood_scale']:g}"] == best
+    assert (
+        tb.HistogramFilter.from_pretrained(tmp_path / "f").likelihood_scale == rep["chosen_likelihood_scale"]
+    )
+
+
 def test_filter_eval_writes_the_results_table(tmp_path):
     torch.manual_seed(0)
     model = FactorizedObservationModel(image_size=64, tau=16, feature_dim=4, base_channels=4, depth=2)
     tb.HistogramFilter(tb.ConvTransition(), model).save_pretrained(tmp_path / "fact")
     out = tmp_path / "r.json"
     args = filter_eval.Args(
-        scene="uncluttered", episodes=3, seed=5, actions=2, batch=2, json=out,
-        filters="learned-factorized,particle,kalman,uniform", factorized=str(tmp_path / "fact"), particles=64,
+        scene="uncluttered",
+        episodes=3,
+        seed=5,
+        actions=2,
+        batch=2,
+        json=out,
+        filters="learned-factorized,particle,kalman,uniform",
+        factorized=str(tmp_path / "fact"),
+        particles=64,
     )
     filter_eval.main(args)
     res = json.loads(out.read_text())

@@ -300,3 +300,20 @@ def test_reset_rows_restarts_only_those_rows():
         torch.testing.assert_close(f.image_encoding.features[1:2], fresh)
     with pytest.raises(ValueError, match="rows"):
         f.reset_rows([5], img2)
+
+
+def test_tempered_update_matches_dense_filter_with_powered_likelihood():
+    rng = np.random.default_rng(5)
+    h, w, beta = 4, 5, 0.3
+    prior = rng.random((1, h, w))
+    prior /= prior.sum()
+    logliks = rng.normal(0, 3, (6, 1, h, w))
+    actions = rng.integers(0, 4, (6, 1))
+    f = HistogramFilter(ShiftTransition(0.2), GivenLikelihood(), likelihood_scale=beta)
+    f.reset(torch.zeros(1, h, w), prior=torch.tensor(prior, dtype=torch.float32))
+    for t in range(6):
+        f.step(torch.tensor(logliks[t], dtype=torch.float32), torch.tensor(actions[t]))
+    ref = brute_force(prior[0], beta * logliks[:, 0], actions[:, 0], 0.2)[-1]
+    np.testing.assert_allclose(f.belief[0].numpy(), ref, atol=1e-5)
+    with pytest.raises(ValueError, match="likelihood_scale"):
+        HistogramFilter(ShiftTransition(), GivenLikelihood(), likelihood_scale=0.0)
