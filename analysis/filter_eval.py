@@ -9,7 +9,8 @@ filters see identical readings. Filters:
 * ``learned-factorized``, ``learned-unet``: HistogramFilter with the trained ConvTransition and the
   factorized / U-Net observation model (``--factorized`` / ``--unet`` pretrained directories).
 * ``particle``, ``kalman``, ``ukf``: the comparators, given the *same* learned observation model (the
-  factorized one), so the comparison isolates the belief representation.
+  factorized one, tempered by the histogram filter's calibrated ``likelihood_scale``), so the
+  comparison isolates the belief representation.
 * ``oracle``: HistogramFilter with the exact motion model and :class:`envs.oracle.SimulatedObservationModel`
   (expected readings measured in the simulator on the episode's own scene). Not deployable: an upper
   reference for what image-conditioned models could reach.
@@ -76,6 +77,9 @@ class Args:
     """actions per walk (5 pixel moves each)"""
     threads: int = 1
     """torch intra-op threads"""
+    merge: bool = False
+    """add to (or replace in) an existing --json of the same scene, episodes, seed and noise, so filters can
+    be evaluated in separate runs on the same walks (they are regenerated bit for bit from the seeds)"""
 
 
 def load_filter(name_or_path: str) -> tb.HistogramFilter:
@@ -91,7 +95,9 @@ def build_filter(name: str, args: Args, walks: dict):
     if name == "learned-unet":
         return load_filter(args.unet)
     if name in ("particle", "kalman", "ukf"):
-        obs = load_filter(args.factorized).observation_model
+        learned = load_filter(args.factorized)
+        # the same (tempered) likelihood the learned histogram filter uses
+        obs = tb.TemperedObservation(learned.observation_model, learned.likelihood_scale)
         if name == "particle":
             return tb.ParticleFilter(
                 obs,
@@ -219,6 +225,14 @@ def main(args: Args) -> dict:
         "hardware": {"machine": platform.machine(), "torch_threads": args.threads, "cpus": os.cpu_count()},
         "walk_seconds": round(walk_s, 1),
     }
+    if args.merge and args.json and Path(args.json).exists():
+        old = json.loads(Path(args.json).read_text())
+        same = ("scene", "episodes", "seed", "transition_noise", "observation_noise", "moves_per_episode")
+        clash = {k: (old.get(k), result[k]) for k in same if old.get(k) != result[k]}
+        if clash:
+            raise SystemExit(f"--merge: {args.json} holds other walks {clash}")
+        result["filters"] = old["filters"]
+        result["command"] = old["command"] + " ; " + result["command"]
     for name in names:
         t1 = time.perf_counter()
         filt = build_filter(name, args, walks)

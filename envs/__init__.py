@@ -58,3 +58,17 @@ for _id, _entry, _vec in (
 ):
     if _id not in gym.registry:
         gym.register(id=_id, entry_point=_entry, vector_entry_point=_vec)
+
+# The drawer task (envs.drawer). envs.make_vec looks ids up in envs.vector's tables: add it there.
+from . import vector as _vector  # noqa: E402
+from .drawer import DrawerOpeningEnv, DrawerVectorEnv, generate_drawer_walks  # noqa: E402
+
+__all__ += ["DrawerOpeningEnv", "DrawerVectorEnv", "generate_drawer_walks"]
+_vector.ENV_IDS.setdefault("DrawerOpening-v0", "drawer")
+_vector._TASK_VECTOR.setdefault("drawer", DrawerVectorEnv)
+if "DrawerOpening-v0" not in gym.registry:
+    gym.register(
+        id="DrawerOpening-v0",
+        entry_point="envs.drawer:DrawerOpeningEnv",
+        vector_entry_point="envs.drawer:DrawerVectorEnv",
+    )

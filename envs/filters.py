@@ -77,10 +77,26 @@ def make_filter(name: str, *, batch_size: int, transition_noise: float, env_info
     return filt
 
 
+class IncompatibleFilterError(ValueError):
+    """A registered filter that cannot serve this environment's settings (e.g. another image size)."""
+
+
 def resolve_filter(spec, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
-    """The ``filter=`` argument of an environment (None, a name, a Filter, or a factory) as a Filter."""
+    """The ``filter=`` argument of an environment (None, a name, a Filter, or a factory) as a Filter.
+
+    With None, the first registered name of :data:`DEFAULT_PREFERENCE` that fits the environment's
+    settings is used; one that does not (the shipped learned filter at another image size or tau) is
+    skipped with a warning, so a non-default environment still runs, with a weaker default filter.
+    """
     if spec is None:
-        spec = default_filter_name()
+        for name in DEFAULT_PREFERENCE:
+            if name not in _REGISTRY:
+                continue
+            try:
+                return make_filter(name, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
+            except IncompatibleFilterError as err:
+                warnings.warn(f"default filter skipped: {err}", stacklevel=3)
+        raise RuntimeError(f"no default filter fits this environment (looked for {DEFAULT_PREFERENCE})")
     if isinstance(spec, str):
         return make_filter(spec, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
     if isinstance(spec, Filter):
@@ -114,7 +130,7 @@ def _shipped(name: str) -> FilterFactory:
         cfg = getattr(filt.observation_model, "config", {})
         for key in ("image_size", "tau"):
             if key in cfg and cfg[key] != env_info[key]:
-                raise ValueError(
+                raise IncompatibleFilterError(
                     f"filter {name!r} was trained for {key}={cfg[key]}, the environment has {key}={env_info[key]}; "
                     f"pass filter='uniform' or a filter of your own for this setting"
                 )
@@ -141,19 +157,19 @@ register_shipped_filters()
 
 @contextlib.contextmanager
 def filter_threads() -> Iterator[None]:
-    """Run the enclosed filter calls with :data:`FILTER_THREADS` torch threads, then restore the setting."""
-    if FILTER_THREADS is None:
-        yield
-        return
-    before = torch.get_num_threads()
-    if before == FILTER_THREADS:
-        yield
-        return
-    torch.set_num_threads(FILTER_THREADS)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+    """Run the enclosed filter calls without autograd (an environment's belief is data, and a learned
+    filter would otherwise build a graph over the whole episode) and with :data:`FILTER_THREADS` torch
+    threads, then restore the settings."""
+    with torch.no_grad():
+        if FILTER_THREADS is None or torch.get_num_threads() == FILTER_THREADS:
+            yield
+            return
+        before = torch.get_num_threads()
+        torch.set_num_threads(FILTER_THREADS)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ from . import actions, metrics, plotting
 from .actions import EAST, NORTH, SOUTH, WEST
 from .base import DegenerateLikelihoodError, Filter, ObservationModel
 from .histogram import HistogramFilter
-from .observation import GaussianHeightObservation, GivenLikelihood, UniformObservation
+from .observation import GaussianHeightObservation, GivenLikelihood, TemperedObservation, UniformObservation
 from .pretrained import (
     PretrainedError,
     available_pretrained,
@@ -38,6 +38,7 @@ __all__ = [
     "GaussianHeightObservation",
     "GivenLikelihood",
     "UniformObservation",
+    "TemperedObservation",
     "PretrainedError",
     "available_pretrained",
     "from_pretrained",

@@ -67,3 +67,28 @@ class UniformObservation(nn.Module):
     @property
     def config(self) -> dict:
         return {}
+
+
+class TemperedObservation(nn.Module):
+    """``beta * log f_O``: another model's log-likelihood, tempered (``beta < 1`` flattens it).
+
+    Gives a comparator filter (particle, Kalman) the same tempered likelihood a calibrated
+    :class:`~tactile_bayes.HistogramFilter` uses (its ``likelihood_scale``), so a comparison isolates
+    the belief representation. ``encode_image`` is the wrapped model's.
+    """
+
+    def __init__(self, model, scale: float):
+        super().__init__()
+        if not callable(model):
+            raise TypeError(f"model: expected an observation model, got {type(model).__name__}")
+        if not (0 < float(scale) < math.inf):
+            raise ValueError(f"scale: expected a positive finite number, got {scale}")
+        self.model = model
+        self.scale = float(scale)
+
+    def encode_image(self, image: torch.Tensor):
+        encode = getattr(self.model, "encode_image", None)
+        return encode(image) if callable(encode) else image
+
+    def forward(self, observation, action: torch.Tensor, image) -> torch.Tensor:
+        return self.scale * self.model(observation, action, image)

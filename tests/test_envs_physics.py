@@ -27,7 +27,7 @@ def _walk_to(env, info, target):
 
 
 def test_fingers_read_zero_in_free_space_and_deflect_on_contact():
-    env = envs.TactileLocalizationEnv(scene=Scene([BOX]), max_steps=200)
+    env = envs.TactileLocalizationEnv(scene=Scene([BOX]), max_steps=200, filter="uniform")  # physics only: no success
     _, info = env.reset(seed=3)
     # the box spans pixels 28..35; go to its left, clear of it, on the row of its centre
     obs, info = _walk_to(env, info, (31, 8))
@@ -50,7 +50,7 @@ def test_fingers_read_zero_in_free_space_and_deflect_on_contact():
 
 
 def test_hand_tracks_its_path_under_contact():
-    env = envs.TactileLocalizationEnv(scene="cluttered", max_steps=32, transition_noise=0.2)
+    env = envs.TactileLocalizationEnv(scene="cluttered", max_steps=32, transition_noise=0.2, filter="uniform")
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=5)
     worst = 0.0

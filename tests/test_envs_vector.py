@@ -26,7 +26,9 @@ def _singles(env_id, n, **kwargs):
     ],
 )
 def test_vector_env_agrees_exactly_with_separate_envs(env_id, kwargs):
-    kwargs = {**kwargs, "max_steps": 4}
+    # "uniform": a filter whose arithmetic is elementwise, so B = 1 and B = N round identically and the
+    # comparison is bit for bit (physics, readings, rewards, resets and beliefs)
+    kwargs = {**kwargs, "max_steps": 4, "filter": "uniform"}
     vec = envs.make_vec(env_id, N, **kwargs)
     singles = _singles(env_id, N, **kwargs)
     obs, infos = vec.reset(seed=100)
@@ -172,3 +174,20 @@ def test_walk_core_never_ends_an_episode_on_success():
             assert not out["terminated"][i] or core.rows[i].left
     assert all(r.done for r in core.rows)
     core.close()
+
+
+def test_vector_env_with_the_learned_filter_agrees_to_float_rounding():
+    """The shipped learned filter's convolutions and matrix products round differently at batch 1 and
+    batch N, so its beliefs agree to float32 rounding, not bit for bit; everything else is exact."""
+    vec = envs.make_vec("TactileLocalization-v0", N, max_steps=3)
+    singles = _singles("TactileLocalization-v0", N, max_steps=3)
+    obs, _ = vec.reset(seed=7)
+    single = [e.reset(seed=7 + i)[0] for i, e in enumerate(singles)]
+    for i in range(N):
+        np.testing.assert_allclose(obs["belief"][i], single[i]["belief"], rtol=1e-3, atol=1e-7)
+    actions = np.random.default_rng(1).integers(0, 4, N)
+    obs, *_ = vec.step(actions)  # one step: no sub-env can have ended before it
+    single = [e.step(int(a))[0] for e, a in zip(singles, actions, strict=True)]
+    for i in range(N):
+        np.testing.assert_array_equal(obs["tactile"][i], single[i]["tactile"])
+        np.testing.assert_allclose(obs["belief"][i], single[i]["belief"], rtol=1e-3, atol=1e-7)

@@ -17,10 +17,12 @@ from analysis.walks import generate_walks
 from envs import Primitive, Scene
 from envs.oracle import (
     DEFAULT_NOISE,
+    NULL_READING,
     NoiseModel,
     OracleEncoding,
     SimulatedObservationModel,
     filter_scores,
+    fit_noise_model,
     sweep_paths,
 )
 from tactile_bayes.actions import EAST, NORTH, SOUTH, WEST
@@ -60,7 +62,7 @@ def _dense_reference(model: SimulatedObservationModel, o: torch.Tensor, a: torch
     nz = model.noise
     var = model.observation_noise**2
     e = model.expected_readings().flatten(-2)  # (B, 4, H, W, 2 tau)
-    e = torch.where(e.abs().amax(-1, keepdim=True) > 1e-5, e, torch.zeros_like(e))
+    e = torch.where(e.abs().amax(-1, keepdim=True) > NULL_READING, e, torch.zeros_like(e))
     flat = o.flatten(1)[:, None, None, None, :]
 
     def log_p(x):
@@ -101,28 +103,49 @@ def test_sweep_paths_enter_the_image_after_the_lead_in():
     assert ((paths[:, :, :3] < 0) | (paths[:, :, :3] > 7)).any(axis=-1).all()  # the lead-in is off the image
 
 
+def _reachable(occupied: np.ndarray, direction: int, band: int = 4) -> np.ndarray:
+    """``(H, W)`` bool: whether a sweep in ``direction`` arriving at each pixel can have met an object.
+
+    A finger reaches ``band`` px either side of the hand's line and ahead of it; behind the hand it can
+    still be dragging over (or ringing after) anything the line has passed, however far back.
+    """
+    # rotate so the sweep runs EAST (col + 1), then look at rows r +- band and cols <= c + band
+    turns = {EAST: 0, SOUTH: 1, WEST: 2, NORTH: 3}[direction]  # np.rot90 turns counter-clockwise
+    occ = np.rot90(occupied, turns)
+    h, w = occ.shape
+    rows = np.stack([occ[max(0, r - band) : r + band + 1].any(axis=0) for r in range(h)])
+    reach = np.stack([rows[:, : min(w, c + band + 1)].any(axis=1) for c in range(w)], axis=1)
+    return np.rot90(reach, -turns)
+
+
 def test_readings_are_zero_in_free_space_and_large_where_a_finger_meets_an_edge(box_oracle):
-    e = box_oracle.expected_readings()[0].abs().amax(dim=(-1, -2))  # (4, H, W) peak |reading| per move
-    # free space: far from the box in every direction (the fingertips reach ~2 px from the hand, and a
-    # finger dragged over the top trails behind the hand, so stay 12 px clear) reads ~0
-    far = torch.ones(64, 64, dtype=torch.bool)
-    far[28 - 12 : 36 + 12, 28 - 12 : 36 + 12] = False
-    assert float(e[:, far].max()) < 1e-3
+    # (4, H, W) peak |reading| of each move
+    e = box_oracle.expected_readings()[0].abs().amax(dim=(-1, -2)).numpy()
+    occupied = box_oracle.depth[0].numpy() > 0.01
+    rows, cols = np.flatnonzero(occupied.any(axis=1)), np.flatnonzero(occupied.any(axis=0))
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (28, 35, 28, 35)
+    for a in range(4):
+        reach = _reachable(occupied, a)
+        assert e[a][~reach].max() < 1e-3, a  # where no finger can have met the box: free space reads ~0
+        assert e[a][reach].max() > 2.0, a
     row = e[EAST, 31]  # sweeping EAST along the box's middle row
-    assert float(row.max()) > 2.0
-    first = int((row > 0.5).nonzero()[0])
-    assert 22 <= first <= 28, row  # the leading fingertip (+1.5 px east of the hand) meets the west face at 27.5
-    col = e[SOUTH, :, 31]  # and SOUTH down its middle column: the box's north face is at row 27.5
-    assert float(col.max()) > 2.0 and 22 <= int((col > 0.5).nonzero()[0]) <= 28
+    first = int(np.flatnonzero(row > 0.2)[0])
+    # the leading fingertip (1.5 px east of the hand, 0.65 px radius) meets the west face (col 27.5) at ~25
+    assert 24 <= first <= 26, row
+    # it rides over the top and snaps off behind the east face (col 35.5), trailing the hand by several px
+    assert row[36:50].max() > 5.0 and 38 <= int(row[36:50].argmax()) + 36 <= 48, row
+    col = e[SOUTH, :, 31]  # and SOUTH down its middle column: the north face is at row 27.5
+    assert 24 <= int(np.flatnonzero(col > 0.2)[0]) <= 26, col
 
 
-def test_preset_scenes_read_zero_far_from_every_object_and_large_somewhere(oracle, walks):
-    e = oracle.expected_readings().abs().amax(dim=(-1, -2))  # (B, 4, H, W)
+def test_preset_scenes_read_zero_where_no_finger_can_touch_and_large_somewhere(oracle, walks):
+    e = oracle.expected_readings().abs().amax(dim=(-1, -2)).numpy()  # (B, 4, H, W)
     for b in range(oracle.batch_size):
-        occupied = torch.from_numpy(walks["depth"][b] > 0)
-        near = torch.nn.functional.max_pool2d(occupied[None, None].float(), 25, stride=1, padding=12)[0, 0] > 0
-        assert float(e[b][:, ~near].max()) < 1e-3  # 12+ px from any object
-        assert float(e[b].max()) > 2.0
+        occupied = walks["depth"][b] > 0.01
+        for a in range(4):
+            reach = _reachable(occupied, a)
+            assert e[b, a][~reach].max() < 1e-3, (b, a)
+        assert e[b].max() > 2.0
 
 
 def test_sweep_is_deterministic_across_thread_counts():
@@ -156,7 +179,8 @@ def test_likelihood_is_finite_for_extreme_readings_and_bounded_below_by_free_spa
         # the move-level outlier: no pixel is more than beta * log(1 / rho) below the free-space value
         free = ll[:, 0, 0]  # row 0 is free space in _tiny
         gap = free[:, None, None] - ll
-        assert float(gap.max()) <= DEFAULT_NOISE.evidence_weight * -math.log(DEFAULT_NOISE.move_outlier) + 1e-4
+        bound = DEFAULT_NOISE.evidence_weight * -math.log(DEFAULT_NOISE.move_outlier)
+        assert float(gap.max()) <= bound + 1e-4
 
 
 def test_true_pixel_ranks_high_on_contact_moves(walks, oracle):
@@ -171,11 +195,16 @@ def test_true_pixel_ranks_high_on_contact_moves(walks, oracle):
             continue
         ll = oracle(tact[:, t], act[:, t], enc)
         true = ll[torch.arange(N_WALKS), pix[:, t, 0], pix[:, t, 1]]
-        frac = (ll > true[:, None, None]).flatten(1).float().mean(dim=1)  # share of cells scored above the truth
+        # the share of cells scored above the truth
+        frac = (ll > true[:, None, None]).flatten(1).float().mean(dim=1)
         ranks.append(frac[contact])
     ranks = torch.cat(ranks)
-    assert len(ranks) >= 30
-    assert float(ranks.median()) < 0.03, float(ranks.median())
+    # measured here: 151 contact moves, median 0, 64 % in the top 3 %; on 48 held-out walks (894 moves) the
+    # median is 0.05 % and 66 % are in the top 3 %. The rest are path-dependent mismatches, which the move
+    # outlier ranks just below the free-space cells (never far below: see the bound test above).
+    assert len(ranks) >= 100
+    top = float((ranks < 0.03).float().mean())
+    assert float(ranks.median()) < 0.03 and top >= 0.5, (float(ranks.median()), top)
 
 
 def test_histogram_filter_with_the_oracle_localises_walks_that_touch(walks, oracle):
@@ -187,6 +216,18 @@ def test_histogram_filter_with_the_oracle_localises_walks_that_touch(walks, orac
     assert scores["mean_nll"] < math.log(64 * 64)  # better than the uniform prior on average over all moves
     again = filter_scores(oracle, walks)  # same inputs, same result, bit for bit
     np.testing.assert_array_equal(again["final_nll_per_episode"], scores["final_nll_per_episode"])
+
+
+def test_fitting_improves_a_badly_calibrated_noise_model(walks, oracle):
+    # beta = 1 treats the 32 samples of a move as independent evidence: wildly overconfident
+    start = NoiseModel(0.05, 0.05, 4.0, 0.05, 1.0)
+    part = {k: v[:3] for k, v in walks.items()}
+    model = SimulatedObservationModel(oracle.expected_readings()[:3], oracle.depth[:3], noise=start)
+    before = filter_scores(model, part)["mean_nll"]
+    fitted, info = fit_noise_model(model, part, start=start, max_evaluations=7)
+    assert model.noise is start  # the model is left as it was
+    assert info["evaluations"] == 7 and info["mean_nll"] < before - 0.5, (before, info)
+    assert fitted != start
 
 
 # -- bad input ------------------------------------------------------------------------------------------
