@@ -30,7 +30,7 @@ Actions ``Discrete(5)``
 pixel move (``filter.step(reading (B, tau, 2), commanded direction)``), as on the tabletop, including
 transition and observation noise. 4 = GRASP, one MuJoCo rollout of :data:`GRASP_PHASES`: the grip
 servos switch on, the hand backs off 2 cm (a finger resting on the handle comes free and straightens),
-reaches in until the fingertips are 1.2 cm off the face, the fingers close on what is between them,
+reaches in until the fingertips are 8 mm off the face, the fingers close on what is between them,
 and the hand pulls straight back :data:`PULL_DISTANCE` (12 cm) at :data:`PULL_SPEED`.
 The drawer opens only if a finger's hook got behind part of the handle: contacts are frictionless,
 so nothing else can transmit a pull (a finger closed on nothing, or beside the handle, slides off it).
@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
@@ -80,7 +81,7 @@ from tactile_bayes.actions import ACTION_NAMES, EAST, MOVE_DELTAS, NORTH, NUM_MO
 from . import drawer_sim as ds
 from . import sim
 from .depth_noise import check_depth_noise, preprocess
-from .filters import available_filters, filter_threads, resolve_filter
+from .filters import IncompatibleFilterError, available_filters, filter_threads, make_filter, resolve_filter
 from .render import render_frame
 from .tabletop import MOVES_PER_ACTION, TACTILE_LIMIT, _check_int, _check_prob, _check_sigma, filter_device
 from .vector import TabletopVectorEnv, _autoreset_mode
@@ -107,7 +108,7 @@ RETRACT = 0.02  # m: enough for every fingertip to clear every handle's front
 # servo straightens it (without this, 4 of 40 scripted grasps of strap handles failed: the reach
 # pushed a finger resting on the strap onto it); reach in, tips 8 mm off the face; close (servo time
 # constant GRIP_KV / GRIP_KP = 0.15 s); pull back; hold. (Compliant fingers during the reach did no
-# better: 98 of 100 scripted knob and cup grasps against 100 and 99.)
+# better: 98 of 100 scripted grasps of knobs and of cups, against 199 and 197 of 200 servo-held.)
 GRASP_PHASES = (
     ("retract", -RETRACT, 0.1, 0.0),
     ("settle", -RETRACT, 0.15, 0.0),
@@ -139,6 +140,29 @@ def default_filter_name() -> str:
         if name in names:
             return name
     raise RuntimeError(f"no default drawer filter registered (looked for {DEFAULT_FILTER_PREFERENCE})")
+
+
+def _resolve_drawer_filter(spec, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]):
+    """``filter=`` as :func:`envs.filters.resolve_filter` reads it, with the drawer's default for None: the
+    first registered name of :data:`DEFAULT_FILTER_PREFERENCE` that fits the environment's settings (a
+    shipped filter trained for another tau or image size is skipped with a warning)."""
+    if spec is not None:
+        return resolve_filter(
+            spec, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info
+        )
+    names = available_filters()
+    for name in DEFAULT_FILTER_PREFERENCE:
+        if name not in names:
+            continue
+        try:
+            return make_filter(
+                name, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info
+            )
+        except IncompatibleFilterError as err:
+            warnings.warn(f"default drawer filter skipped: {err}", stacklevel=4)
+    raise RuntimeError(
+        f"no default drawer filter fits this environment (looked for {DEFAULT_FILTER_PREFERENCE})"
+    )
 
 
 def check_action(action, num_actions: int = NUM_ACTIONS) -> int:
@@ -320,11 +344,8 @@ class DrawerCore:
         self.sample_every = self.substeps // self.tau
         self.rows = [_Row() for _ in range(self.num_envs)]
         self.stepper = ds.Stepper(nthread=nthread)
-        self.filter = resolve_filter(
-            default_filter_name() if filter is None else filter,
-            batch_size=self.num_envs,
-            transition_noise=self.transition_noise,
-            env_info=self.env_info(),
+        self.filter = _resolve_drawer_filter(
+            filter, batch_size=self.num_envs, transition_noise=self.transition_noise, env_info=self.env_info()
         )
         self._filter_ready = False
         self._beliefs: np.ndarray | None = None

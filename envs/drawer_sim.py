@@ -11,9 +11,10 @@ The world (metres; gravity along -z):
   in-plane displacement ``(dx, dz)``; nothing but the drawer can move.
 * **Handles** (:data:`HANDLE_KINDS`), fixed to the drawer front, each a few primitives with random
   sizes (:func:`sample_handle`): a round ``"bar"`` on two posts, a mushroom ``"knob"``, a flat
-  ``"u_pull"`` strap and a ``"cup"`` pull (a hood open at the bottom, with a lip a finger hooks
-  under: the cup of a recessed pull, made proud of the face because fingertips that hover off a
-  flat face can neither feel nor reach a pocket sunk into it). Every part a finger closes on stands
+  ``"u_pull"`` strap and a ``"cup"`` pull (a hood open at the bottom, with a lip along its front
+  edge that a finger hooks under and a rolled rim on top that the other finger hooks behind: the cup
+  of a recessed pull, made proud of the face because fingertips that hover off a flat face can
+  neither feel nor reach a pocket sunk into it). Every part a finger closes on stands
   :data:`HANDLE_CLEARANCE` (3.2-3.7 cm) off the face, like real pulls (25-35 mm for fingers), and is
   at least 11 mm thick. Every handle kind is padded to the same number of geoms, so all episodes'
   models have one size and are stepped in one batched rollout.
@@ -40,7 +41,10 @@ The world (metres; gravity along -z):
     plane, so a policy can get that close to a handle in each direction, but not closer;
   - each fingertip ends in a claw (a capsule :data:`CLAW_LENGTH` long pointing at the other finger,
     like a curled fingertip) with a crossbar (``2 CLAW_HALF_WIDTH`` long, along the hinge axis), so a
-    finger closed against a handle has a hook behind it, over 3 cm of width;
+    finger closed against a handle has a hook behind it, over 3 cm of width (without the crossbar a
+    knob must lie within ~1 cm of the closing diagonal; 4.5 cm moves cannot guarantee that);
+  - the hand has a wrist's rotational inertia (:data:`HAND_INERTIA`): the weld holds its orientation
+    with a stiffness proportional to it;
   - each finger has a grip actuator, a position servo (``kp (ctrl - q) - kv q'``, ``ctrl`` the target
     angle) that exists only while gripping: actuation is disabled in the model (a sensing finger feels
     no actuator at all) and :func:`set_grip_mode` enables it, and gives the finger the actuator's own
@@ -71,7 +75,7 @@ VIEW_CENTRE_Z = 0.8  # height of the view's centre above the floor
 # the face), and shallower than every handle's front, so the fingers brush every handle.
 TIP_DISTANCE = 0.045
 HAND_DISTANCE = sim.FINGER_LENGTH + TIP_DISTANCE  # the hand's plane (finger pivots) in front of the face
-# GRASP first reaches in by this much (tips 1.2 cm off the face, into the gap behind the handle)
+# GRASP reaches in by this much: tip centres 8 mm off the face (2 mm clear), in the gap behind a handle
 GRASP_REACH = 0.037
 
 # -- depth normalisation ----------------------------------------------------------------------------

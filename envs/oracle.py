@@ -62,17 +62,24 @@ uncluttered --episodes 48 --seed 500000 --max-evaluations 100``). On the 48 fitt
 
 The optimum is flat: halving or doubling ``beta``, ``rho`` from 0.05 to 0.4, or ``sigma`` up to 0.01 moves
 the held-out mean NLL by < 0.15 nats on uncluttered and cluttered scenes (``sigma = 0.01`` costs 0.55 on
-mesh scenes). Held out, the histogram filter with the exact motion
-model after 160 moves (walks of seed 600000.., ``filter_scores``; "touched" = a reading above 0.5 rad/s):
+mesh scenes).
 
-    preset       walks  success (L1 <= 1)  success of touched walks   mean NLL  final NLL
-    uncluttered    48   0.688              0.971 (34 touched)         5.09      2.16
-    cluttered      24   0.917              1.000 (22 touched)         3.05      0.56
-    mesh           24   0.875              0.955 (22 touched)         4.69      0.93
+Held out, the histogram filter with the exact motion model after 160 moves (``filter_scores``; "touched"
+= some reading above 0.5 rad/s; coverage = share of all moves whose true cell lies in the belief's 50 /
+90 / 95 % highest-density region):
 
-Walks that never touch an object cannot be localised by any tactile model (their belief stays spread
-over the free space consistent with the path). On mesh scenes a smaller ``beta`` (0.02) scores better
-(mean NLL 3.78): the readings there differ more from a sweep's, and the fitted model is overconfident.
+    preset       walks (seeds)     success  touched: success   mean NLL  final NLL  coverage 50/90/95
+    uncluttered  100 (800000..)    0.61     59: 0.983          4.84      3.00       (see ``evaluate``)
+    uncluttered   48 (600000..)    0.688    34: 0.971          5.09      2.16       0.61 / 0.93 / 0.99
+    cluttered     24 (600000..)    0.917    22: 1.000          3.05      0.56       0.74 / 0.99 / 1.00
+    mesh          24 (600000..)    0.875    22: 0.955          4.69      0.93       0.75 / 0.93 / 0.95
+
+(the first row: ``python -m envs.oracle evaluate --scene uncluttered --episodes 100 --seed 800000``). The
+credible regions hold the truth at least as often as they claim: the filter is calibrated to slightly
+under-confident, not overconfident. Walks that never touch an object cannot be localised by any tactile
+model (their belief stays spread over the free space consistent with the path), which bounds the success
+of a random walk. On mesh scenes a smaller ``beta`` (0.02) has a lower mean NLL (3.78) at the same
+success: their readings differ more from a sweep's and some mid-walk beliefs are confidently wrong.
 """
 
 from __future__ import annotations
@@ -698,26 +705,32 @@ def filter_scores(model: SimulatedObservationModel, walks: dict, *, transition_n
     order) through ``HistogramFilter(ShiftTransition(transition_noise), model)``; all episodes at once.
 
     Returns ``mean_nll`` (mean over episodes and moves of ``-log bel_t(s_t)``, the filter's log score),
-    ``final_nll``, ``success`` (fraction with the final MAP cell within L1 <= 1), and per-episode arrays
+    ``final_nll``, ``success`` (fraction with the final MAP cell within L1 <= 1), ``coverage`` (for q in
+    0.5, 0.9, 0.95, the fraction of all moves whose true cell lies in the belief's q highest-density
+    region; q for a calibrated filter, less for an overconfident one), and per-episode arrays
     ``final_l1`` and ``final_nll_per_episode``.
     """
     import tactile_bayes as tb
+    from tactile_bayes import metrics
 
     b = model.batch_size
     depth, pixels, actions, tactile = _walk_arrays(walks, b)
     filt = tb.HistogramFilter(tb.ShiftTransition(transition_noise), model, on_degenerate="reset")
     idx = torch.arange(b)
     nll = torch.empty(b, actions.shape[1])
+    mass = torch.empty(b, actions.shape[1])  # belief mass on cells more probable than the truth
     with torch.inference_mode():
         filt.reset(depth.to(model.depth.device))
         for t in range(actions.shape[1]):
             filt.step(tactile[:, t], actions[:, t])
             nll[:, t] = -filt.log_belief[idx, pixels[:, t + 1, 0], pixels[:, t + 1, 1]].cpu()
+            mass[:, t] = metrics.credible_mass_of_truth(filt.belief, pixels[:, t + 1]).cpu()
         l1 = (filt.map_estimate().cpu() - pixels[:, -1]).abs().sum(dim=1)
     return {
         "mean_nll": float(nll.mean()),
         "final_nll": float(nll[:, -1].mean()),
         "success": float((l1 <= 1).float().mean()),
+        "coverage": {q: float((mass < q).float().mean()) for q in (0.5, 0.9, 0.95)},
         "final_l1": l1.numpy(),
         "final_nll_per_episode": nll[:, -1].numpy(),
     }
@@ -845,7 +858,7 @@ def _main(argv: list[str] | None = None) -> None:
         print(json.dumps({"start": {k: before[k] for k in ("mean_nll", "final_nll", "success")},
                           "fitted": fitted.as_dict(), **info}, indent=2))  # fmt: skip
         return
-    finals, sweep = {"l1": [], "nll": [], "mean_nll": []}, 0.0
+    finals, sweep = {"l1": [], "nll": [], "mean_nll": [], "coverage": {0.5: [], 0.9: [], 0.95: []}}, 0.0
     for lo in range(0, args.episodes, args.batch):
         part = {k: v[lo : lo + args.batch] for k, v in walks.items()}
         model = SimulatedObservationModel.from_seeds(args.scene, part["seeds"].tolist(), nthread=args.nthread)
@@ -854,6 +867,8 @@ def _main(argv: list[str] | None = None) -> None:
         finals["l1"].append(sc["final_l1"])
         finals["nll"].append(sc["final_nll_per_episode"])
         finals["mean_nll"].append(sc["mean_nll"] * len(part["seeds"]))
+        for q, c in sc["coverage"].items():  # weighted by the batch's episodes, as mean_nll
+            finals["coverage"][q].extend([c] * len(part["seeds"]))
     l1 = np.concatenate(finals["l1"])
     touched = np.abs(walks["tactile"]).max(axis=(1, 2, 3)) > 0.5
     print(json.dumps({
@@ -862,6 +877,7 @@ def _main(argv: list[str] | None = None) -> None:
         "touched": int(touched.sum()), "final_l1": float(l1.mean()),
         "final_nll": float(np.concatenate(finals["nll"]).mean()),
         "mean_nll": float(sum(finals["mean_nll"]) / args.episodes),
+        "coverage": {f"{q:g}": float(np.mean(v)) for q, v in finals["coverage"].items()},
         "sweep_seconds_per_scene": sweep / args.episodes,
     }, indent=2))  # fmt: skip
 

@@ -62,20 +62,23 @@ def test_a_grasp_away_from_the_handle_does_not_open_the_drawer(kind):
     u = env.unwrapped
     # two moves (9 cm) above or below where a grasp holds, straight or diagonally away: a bar or strap
     # can be up to 24 cm long, so sideways offsets alone may still straddle it
+    grasps = 0
     for seed, (rows, cols) in enumerate([(2, 0), (-2, 0), (2, 2), (-2, -2), (2, -2), (-2, 2)]):
         env.reset(seed=seed)
         obs, reward, term, trunc, info = _run(env, _offset_plan(u, rows, cols))
         if not info["grasped"]:  # the detour left the image first: an ended episode without reward
             assert term and reward == 0.0
             continue
+        grasps += 1
         away = abs(info["pixel"][0] - info["handle_pixel"][0]) * u._core.pitch
         assert away > 0.065, away  # at least 6.5 cm above or below where a grasp holds
         assert reward == 0.0 and term and not info["is_success"], (kind, seed, rows, cols)
         assert abs(info["drawer_opening"]) < 0.01  # it did not move (a slipping grasp drags mm at most)
+    assert grasps >= 5
 
 
 def test_random_policy_rarely_succeeds():
-    """Uniform random actions (GRASP included) over 60 episodes; the measured rate is ~7% (15 / 200)."""
+    """Uniform random actions (GRASP included): measured 7 of 200 episodes (3.5%); GRASP at the start 6 of 200."""
     env = gym.make("DrawerOpening-v0")
     rng = np.random.default_rng(0)
     wins, n = 0, 60
@@ -220,7 +223,7 @@ def test_check_env():
 
 
 def test_observation_spaces_and_info():
-    env = gym.make("DrawerOpening-v0", tau=8)
+    env = gym.make("DrawerOpening-v0", tau=8, filter="uniform")  # a learned default may need tau = 16
     assert env.action_space == gym.spaces.Discrete(5)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
@@ -323,6 +326,29 @@ def test_unstable_physics_ends_the_episode_with_sim_error(tmp_path, monkeypatch)
 # -- filters ------------------------------------------------------------------------------------------
 
 
+def test_the_default_filter_is_the_registered_drawer_filter_when_it_fits(monkeypatch):
+    import envs.filters as filters
+
+    made = []
+
+    def fits(*, batch_size, transition_noise, env_info):
+        assert env_info["task"] == "drawer" and env_info["prior_window"] == 11
+        made.append(batch_size)
+        return HistogramFilter(ShiftTransition(transition_noise), UniformObservation())
+
+    def does_not_fit(*, batch_size, transition_noise, env_info):
+        raise filters.IncompatibleFilterError("trained for tau=16")
+
+    monkeypatch.setitem(filters._REGISTRY, "drawer", fits)
+    assert drawer.default_filter_name() == "drawer"
+    envs.make_vec("DrawerOpening-v0", 2).close()
+    assert made == [2]
+    monkeypatch.setitem(filters._REGISTRY, "drawer", does_not_fit)
+    with pytest.warns(UserWarning, match="skipped"):
+        env = drawer.DrawerOpeningEnv(tau=8)
+    assert isinstance(env.filter.observation_model, UniformObservation)  # fell back to "uniform"
+
+
 def test_default_filter_and_the_prior_it_is_reset_with():
     expected = "drawer" if "drawer" in envs.available_filters() else "uniform"
     assert drawer.default_filter_name() == expected
@@ -355,7 +381,9 @@ def test_default_filter_and_the_prior_it_is_reset_with():
 
 def test_vector_env_agrees_exactly_with_separate_envs():
     n = 3
-    kwargs = dict(transition_noise=0.1, observation_noise=0.05, max_steps=5)
+    # the uniform filter: this checks the simulator's batching (a learned filter's own batched float
+    # arithmetic may differ in the last bits between batch sizes)
+    kwargs = dict(transition_noise=0.1, observation_noise=0.05, max_steps=5, filter="uniform")
     vec = envs.make_vec("DrawerOpening-v0", n, **kwargs)
     singles = [drawer.DrawerOpeningEnv(**kwargs) for _ in range(n)]
     obs, infos = vec.reset(seed=40)
@@ -388,7 +416,9 @@ def test_vector_env_agrees_exactly_with_separate_envs():
 
 
 def test_gym_make_vec_and_disabled_autoreset():
-    vec = gym.make_vec("DrawerOpening-v0", num_envs=2, vectorization_mode="vector_entry_point", tau=4)
+    vec = gym.make_vec(
+        "DrawerOpening-v0", num_envs=2, vectorization_mode="vector_entry_point", tau=4, filter="uniform"
+    )
     assert vec.action_space == gym.spaces.MultiDiscrete([5, 5])
     obs, _ = vec.reset(seed=0)
     assert vec.observation_space.contains(obs) and obs["tactile"].shape == (2, 5, 4, 2)
@@ -406,11 +436,11 @@ def test_gym_make_vec_and_disabled_autoreset():
 # -- walks for filter training ------------------------------------------------------------------------
 
 
-def test_generate_drawer_walks():
-    recs = list(drawer.generate_drawer_walks(episodes=3, seed=7, actions=4, num_envs=2, tau=8))
+def test_generate_drawer_walks(tmp_path):
+    recs = list(drawer.generate_drawer_walks(episodes=3, seed=7, actions=4, num_envs=2, tau=8))  # "uniform"
     again = list(drawer.generate_drawer_walks(episodes=3, seed=7, actions=4, num_envs=3, tau=8))
     assert len(recs) == 3 and _same(recs, again)  # batching does not change a walk
-    core = drawer.DrawerCore(num_envs=1, tau=8)
+    core = drawer.DrawerCore(num_envs=1, tau=8, filter="uniform")
     for i, rec in enumerate(recs):
         assert rec["pixels"].shape == (21, 2) and rec["pixels"].dtype == np.int16
         assert rec["actions"].shape == rec["moved"].shape == (20,) and rec["tactile"].shape == (20, 8, 2)
@@ -419,20 +449,20 @@ def test_generate_drawer_walks():
             np.diff(rec["pixels"].astype(int), axis=0), np.array(MOVE_DELTAS)[rec["moved"]]
         )
         # walk i is the episode of environment seed 7 + i, confined to the region around its handle
-        env = drawer.DrawerOpeningEnv(tau=8)
+        env = drawer.DrawerOpeningEnv(tau=8, filter="uniform")
         obs, info = env.reset(seed=int(rec["seeds"]))
         assert int(rec["seeds"]) == 7 + i
         np.testing.assert_array_equal(rec["depth"], obs["depth"])
         np.testing.assert_array_equal(rec["pixels"][0], info["pixel"])
         region = drawer.walk_region(info["handle_pixel"], 64, core.pitch, drawer.MAX_DISPLACEMENT)
         assert ((rec["pixels"] >= region[:, 0]) & (rec["pixels"] <= region[:, 1])).all()
-    # the dataset format of analysis.dataset accepts them
+    # the walk dataset format (analysis.dataset) takes them as they are: a shard round-trips
     from analysis import dataset
 
-    for key, (_, dtype, ndim) in dataset.FIELDS.items():
-        if key == "seeds":
-            continue
-        assert recs[0][key].dtype == dtype and recs[0][key].ndim == ndim - 1
+    stacked = {k: np.stack([r[k] for r in recs]) for k in dataset.FIELDS}
+    path = dataset.write_shard(tmp_path, 0, stacked)
+    back = dataset.read_shard(path, image_size=64, tau=8)
+    assert _same({k: back[k] for k in stacked}, stacked)
 
 
 # -- bad input ----------------------------------------------------------------------------------------
