@@ -30,7 +30,7 @@ class Args:
     out: Path
     """output directory (created; an existing collection with the same settings is resumed)"""
     scene: str = "uncluttered"
-    """scene preset: uncluttered (the paper trains on it only), cluttered or mesh"""
+    """scene preset: uncluttered (the paper trains on it only), cluttered, mesh, or drawer (drawer fronts)"""
     episodes: int = 2000
     """episodes to record in total"""
     seed: int = 0

@@ -120,7 +120,10 @@ def build_filter(name: str, args: Args, walks: dict):
                 walks["seeds"][sl].tolist(),
                 image_size=walks["depth"].shape[-1],
                 tau=walks["tactile"].shape[-2],
+                observation_noise=args.observation_noise,
+                transition_noise=args.transition_noise,
             )
+            # the oracle's noise model carries its own fitted tempering; the filter's stays at 1
             return tb.HistogramFilter(tb.ShiftTransition(args.transition_noise), model, on_degenerate="reset")
 
         return per_batch

@@ -47,11 +47,30 @@ def generate_walks(
 ) -> Iterator[dict[str, np.ndarray]]:
     """Yield one record per episode, in episode order (see :mod:`analysis.dataset` for the arrays).
 
+    ``scene`` is a tabletop preset or :class:`envs.Scene`, or ``"drawer"`` for walks over the drawer fronts
+    of ``DrawerOpening-v0`` (:func:`envs.drawer.generate_drawer_walks`).
+
     Episode ``i`` (``first_episode <= i < episodes``) uses the environment seed ``seed + i`` and an
     action stream seeded by ``(seed, i)``. A walk that transition noise pushes off the image (the
     environment then ends it) is replaced by the next candidate seed ``seed + i + k * episodes``, so
     every yielded walk has exactly ``actions * 5`` moves.
     """
+    if scene == "drawer":  # walks over drawer fronts, confined to the region the drawer task's prior covers
+        from envs.drawer import generate_drawer_walks
+
+        yield from generate_drawer_walks(
+            episodes,
+            seed,
+            actions=actions,
+            num_envs=num_envs,
+            transition_noise=transition_noise,
+            observation_noise=observation_noise,
+            depth_noise=depth_noise,
+            image_size=image_size,
+            tau=tau,
+            first_episode=first_episode,
+        )
+        return
     from envs.tabletop import TabletopCore
 
     if episodes < 0 or first_episode < 0:

@@ -18,9 +18,9 @@ at rest in free space, as a walk's start pixel does.
 ``substeps_per_move(tau)`` physics steps: for ``N = 64``, ``tau = 16``, 256 lines x 68 moves x 16 steps =
 279 k physics steps, all in one batched rollout per chunk. Measured on this project's 2-core CPU machine
 while other jobs shared it: 1.95 s per uncluttered scene (48 scenes in 94 s, ``nthread=0``), 2.30 s per
-cluttered and 4.38 s per mesh scene (mesh collisions cost more); ``nthread=2`` was no faster there (3.2 s
-per scene with both cores contended). The time of the last build is in
-:attr:`SimulatedObservationModel.sweep_seconds`.
+cluttered and 4.38 s per mesh scene (mesh collisions cost more); with the default ``nthread=2``, 1.9 to
+3.2 s per uncluttered scene depending on the other load (2.13 s over 100 scenes). The time of the last
+build is in :attr:`SimulatedObservationModel.sweep_seconds`.
 
 **Likelihood.** A random walk's reading at its true pixel differs from the straight sweep's there: the
 fingers' state depends on the path. A finger dragged over an object trails behind the hand (it is 15.5
@@ -69,7 +69,7 @@ Held out, the histogram filter with the exact motion model after 160 moves (``fi
 90 / 95 % highest-density region):
 
     preset       walks (seeds)     success  touched: success   mean NLL  final NLL  coverage 50/90/95
-    uncluttered  100 (800000..)    0.61     59: 0.983          4.84      3.00       (see ``evaluate``)
+    uncluttered  100 (800000..)    0.61     59: 0.983          4.84      3.00       0.63 / 0.92 / 0.99
     uncluttered   48 (600000..)    0.688    34: 0.971          5.09      2.16       0.61 / 0.93 / 0.99
     cluttered     24 (600000..)    0.917    22: 1.000          3.05      0.56       0.74 / 0.99 / 1.00
     mesh          24 (600000..)    0.875    22: 0.955          4.69      0.93       0.75 / 0.93 / 0.95
@@ -766,7 +766,7 @@ def fit_noise_model(
     walks: dict,
     *,
     start: NoiseModel | None = None,
-    max_evaluations: int = 120,
+    max_evaluations: int = 100,
     verbose: bool = False,
 ) -> tuple[NoiseModel, dict]:
     """Fit the noise model to recorded walks: minimise the filter's mean log score over all their moves.
@@ -780,7 +780,7 @@ def fit_noise_model(
     would not give. Returns the fitted model and ``{"mean_nll", "final_nll", "success", "evaluations"}``.
 
     The shipped :data:`DEFAULT_NOISE` came from ``python -m envs.oracle fit --scene uncluttered --episodes 48
-    --seed 500000`` (the module docstring has the numbers).
+    --seed 500000 --max-evaluations 100`` (the module docstring has the numbers).
     """
     from scipy.optimize import minimize
 
@@ -840,7 +840,7 @@ def _main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=48)
     p.add_argument("--seed", type=int, default=500_000)
     p.add_argument("--batch", type=int, default=50, help="episodes per oracle (evaluate)")
-    p.add_argument("--max-evaluations", type=int, default=120)
+    p.add_argument("--max-evaluations", type=int, default=100)
     p.add_argument("--nthread", type=int, default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(1)

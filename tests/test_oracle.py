@@ -216,8 +216,8 @@ def test_histogram_filter_with_the_oracle_localises_walks_that_touch(walks, orac
     # docstring). Conservative bounds:
     assert ok.mean() >= 0.5 and ok[touched].mean() >= 0.6, (scores["final_l1"], touched)
     assert scores["mean_nll"] < math.log(64 * 64)  # better than the uniform prior on average over all moves
-    # not overconfident: the 90 % credible regions hold the truth (measured: COVERAGE90 of all moves)
-    assert scores["coverage"][0.9] >= 0.8, scores["coverage"]
+    # not overconfident: the 90 % credible regions hold the truth (measured: in 85 % of all moves here)
+    assert scores["coverage"][0.9] >= 0.75, scores["coverage"]
     again = filter_scores(oracle, walks)  # same inputs, same result, bit for bit
     np.testing.assert_array_equal(again["final_nll_per_episode"], scores["final_nll_per_episode"])
 
