@@ -183,10 +183,18 @@ class ConvTransition(KernelTransition):
     distribution and the prediction conserves mass; the boundary rule is ShiftTransition's. Initialised
     near the noiseless one-pixel move (0.9 on the commanded neighbour, the rest spread evenly), so an
     untrained model already predicts sensibly and training only refines it.
+
+    ``min_prob`` (default 0: exact) drops displacements whose probability is below it and renormalises
+    the rest. A kernel fitted to noise-free moves puts ~1e-5 on each of its 8 other taps; pruning them
+    moves that much mass and makes the prediction 1 log-sum-exp term per action instead of 9, which is
+    most of a filter step's cost.
     """
 
-    def __init__(self, num_actions: int = NUM_MOVES, kernel_size: int = 3):
+    def __init__(self, num_actions: int = NUM_MOVES, kernel_size: int = 3, min_prob: float = 0.0):
         super().__init__(num_actions, kernel_size)
+        if not 0.0 <= float(min_prob) < 1.0:
+            raise ValueError(f"min_prob: expected a probability in [0, 1), got {min_prob}")
+        self.min_prob = float(min_prob)
         k, r = kernel_size, kernel_size // 2
         init = torch.full((num_actions, k, k), 0.1 / max(k * k - 1, 1))
         for a in range(num_actions):
@@ -199,4 +207,13 @@ class ConvTransition(KernelTransition):
         self.logits = nn.Parameter(init.log())
 
     def log_kernel(self) -> torch.Tensor:
-        return torch.log_softmax(self.logits.flatten(1), dim=1).reshape_as(self.logits)
+        lk = torch.log_softmax(self.logits.flatten(1), dim=1)
+        if self.min_prob > 0:
+            keep = lk >= math.log(self.min_prob)
+            keep |= lk == lk.max(dim=1, keepdim=True).values  # never prune a whole kernel
+            lk = torch.log_softmax(self.logits.flatten(1).masked_fill(~keep, -math.inf), dim=1)
+        return lk.reshape_as(self.logits)
+
+    @property
+    def config(self) -> dict:
+        return {**super().config, "min_prob": self.min_prob}

@@ -317,3 +317,16 @@ def test_tempered_update_matches_dense_filter_with_powered_likelihood():
     np.testing.assert_allclose(f.belief[0].numpy(), ref, atol=1e-5)
     with pytest.raises(ValueError, match="likelihood_scale"):
         HistogramFilter(ShiftTransition(), GivenLikelihood(), likelihood_scale=0.0)
+
+
+def test_conv_transition_pruning_drops_small_taps_and_renormalises():
+    conv = ConvTransition(min_prob=1e-3)
+    with torch.no_grad():
+        conv.logits.copy_(torch.log(torch.tensor([0.9, 0.0995, 0.0005] + [1e-9] * 6)).repeat(4, 1).reshape(4, 3, 3))
+    k = conv.kernel().flatten(1)
+    torch.testing.assert_close(k[:, :2], torch.tensor([[0.9, 0.0995]]).expand(4, 2) / 0.9995)
+    assert (k[:, 2:] == 0).all()
+    lb = torch.log_softmax(torch.randn(4, 6, 6).flatten(1), 1).reshape(4, 6, 6)
+    torch.testing.assert_close(conv(lb, torch.arange(4)).exp().sum(dim=(1, 2)), torch.ones(4))
+    with pytest.raises(ValueError, match="min_prob"):
+        ConvTransition(min_prob=1.0)
