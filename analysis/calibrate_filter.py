@@ -49,9 +49,25 @@ class Args:
     """episodes per filter batch"""
     threads: int = 1
     """torch intra-op threads"""
+    prior_window: int | None = None
+    """calibrate under the drawer task's prior: uniform over this odd-sized square window centred on the
+    walk's true start pixel (DrawerOpening-v0 uses 11); None: uniform over the image (the tabletop tasks)"""
 
 
-def evaluate_scale(filt: tb.HistogramFilter, walks, episodes: np.ndarray, batch: int) -> dict[str, float]:
+def window_prior(start: torch.Tensor, size: int, window: int) -> torch.Tensor:
+    """``(B, H, W)`` uniform over the ``window x window`` square centred on each ``start`` (clipped to the grid)."""
+    if window < 1 or window % 2 == 0:
+        raise ValueError(f"prior_window: expected an odd size >= 1, got {window}")
+    r = torch.arange(size)
+    half = window // 2
+    rows = (r[None, :] - start[:, :1]).abs() <= half
+    cols = (r[None, :] - start[:, 1:]).abs() <= half
+    return (rows[:, :, None] & cols[:, None, :]).float()
+
+
+def evaluate_scale(
+    filt: tb.HistogramFilter, walks, episodes: np.ndarray, batch: int, prior_window: int | None = None
+) -> dict[str, float]:
     """Mean NLL of the truth after every action, and final success, over ``episodes``."""
     nll_sum, n_nll, succ = 0.0, 0, []
     t = walks.moves_per_episode
@@ -60,7 +76,8 @@ def evaluate_scale(filt: tb.HistogramFilter, walks, episodes: np.ndarray, batch:
         pixels = torch.from_numpy(walks.pixels[idx].astype(np.int64))
         acts = torch.from_numpy(walks.actions[idx].astype(np.int64))
         tact = torch.from_numpy(walks.tactile[idx])
-        filt.reset(torch.from_numpy(walks.depth[idx]))
+        prior = None if prior_window is None else window_prior(pixels[:, 0], walks.image_size, prior_window)
+        filt.reset(torch.from_numpy(walks.depth[idx]), prior=prior)
         for k in range(t):
             filt.step(tact[:, k], acts[:, k])
             if (k + 1) % MOVES_PER_ACTION == 0:
@@ -80,7 +97,7 @@ def main(args: Args) -> dict:
     with torch.inference_mode():
         for beta in args.scales:
             filt.likelihood_scale = float(beta)
-            table[f"{beta:g}"] = evaluate_scale(filt, walks, val_eps, args.batch)
+            table[f"{beta:g}"] = evaluate_scale(filt, walks, val_eps, args.batch, args.prior_window)
             print(
                 f"beta {beta:5.3f}  mean NLL {table[f'{beta:g}']['mean_nll']:6.3f}  "
                 f"final success {table[f'{beta:g}']['final_success']:.3f}",
@@ -91,7 +108,11 @@ def main(args: Args) -> dict:
     from tactile_bayes.pretrained import read_config
 
     meta = read_config(args.filter).get("metadata", {})
-    meta["likelihood_scale_calibration"] = {"episodes": len(val_eps), "chosen": best}
+    meta["likelihood_scale_calibration"] = {
+        "episodes": len(val_eps),
+        "chosen": best,
+        "prior_window": args.prior_window,
+    }
     filt.save_pretrained(args.filter, metadata=meta)
     report = {
         "chosen_likelihood_scale": best,
