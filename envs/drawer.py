@@ -67,7 +67,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 import torch
@@ -83,7 +82,15 @@ from . import sim
 from .depth_noise import check_depth_noise, preprocess
 from .filters import IncompatibleFilterError, available_filters, filter_threads, make_filter, resolve_filter
 from .render import render_frame
-from .tabletop import MOVES_PER_ACTION, TACTILE_LIMIT, _check_int, _check_prob, _check_sigma, filter_device
+from .tabletop import (
+    MOVES_PER_ACTION,
+    TACTILE_LIMIT,
+    CoreEnv,
+    _check_int,
+    _check_prob,
+    _check_sigma,
+    filter_device,
+)
 from .vector import TabletopVectorEnv, _autoreset_mode
 
 GRASP = 4
@@ -852,7 +859,7 @@ class DrawerCore:
         self.stepper.close()
 
 
-class DrawerOpeningEnv(gym.Env):
+class DrawerOpeningEnv(CoreEnv):
     """``DrawerOpening-v0`` (see the module docstring). Use it through ``gym.make``.
 
     Args:
@@ -866,8 +873,6 @@ class DrawerOpeningEnv(gym.Env):
         render_mode: None or ``"rgb_array"``.
         record: keep the episode's per-move data for :meth:`episode_record`.
     """
-
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -885,12 +890,7 @@ class DrawerOpeningEnv(gym.Env):
         render_mode: str | None = None,
         record: bool = False,
     ):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
-        self.render_mode = render_mode
-        self._core = DrawerCore(
+        core = DrawerCore(
             num_envs=1,
             task="drawer",
             handles=handles,
@@ -906,75 +906,15 @@ class DrawerOpeningEnv(gym.Env):
             prior_center=prior_center,
             record=record,
         )
-        self.observation_space = self._core.observation_space()
-        self.action_space = spaces.Discrete(NUM_ACTIONS)
-        self._started = False
+        self._attach_core(core, NUM_ACTIONS, render_mode)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if options:
-            raise ValueError(f"reset: options are not supported, got {sorted(options)}")
-        super().reset(seed=seed)
-        self._core.reset([0], [self.np_random])
-        self._started = True
-        return self._core.observation(0), self._core.info(0)
+    def _check_action(self, action) -> int:
+        return check_action(action)
 
-    def step(self, action):
-        if not self._started:
-            raise RuntimeError("step: call reset() before step()")
-        a = check_action(action)
-        out = self._core.step(np.array([a]), active=[0])
-        return (
-            self._core.observation(0),
-            float(out["reward"][0]),
-            bool(out["terminated"][0]),
-            bool(out["truncated"][0]),
-            out["infos"][0],
-        )
-
-    def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render: the environment was made without render_mode='rgb_array'")
-            return None
-        return self._core.frame(0)
-
-    def close(self):
-        self._core.close()
-
-    # -- extras -------------------------------------------------------------------------------------------
-    @property
-    def camera(self) -> ds.FrontCamera:
-        return self._core.camera
-
-    @property
-    def intrinsic_matrix(self) -> np.ndarray:
-        return self._core.camera.intrinsic_matrix
-
-    @property
-    def extrinsic_matrix(self) -> np.ndarray:
-        return self._core.camera.extrinsic_matrix
-
-    def world_to_pixel(self, points) -> np.ndarray:
-        """``(N, 3)`` world points -> ``(N, 2)`` float ``(row, col)`` (``p ~ M_int M_ext P_w``)."""
-        return self._core.camera.world_to_pixel(points)
-
+    # -- drawer specifics --------------------------------------------------------------------------------
     def pixel_to_world(self, pixels, y: float = -ds.HAND_DISTANCE) -> np.ndarray:
         """``(N, 2)`` ``(row, col)`` -> ``(N, 3)`` points on the plane ``y`` (default: the hand's)."""
         return self._core.camera.pixel_to_world(pixels, y)
-
-    def filter_env_info(self) -> dict[str, Any]:
-        return self._core.env_info()
-
-    @property
-    def filter(self):
-        return self._core.filter
-
-    @property
-    def model(self) -> mujoco.MjModel:
-        return self._core.rows[0].model
-
-    def sim_state(self) -> np.ndarray:
-        """The current FULLPHYSICS state vector (time, qpos, qvel, ...)."""
-        return self._core.rows[0].state.copy()
 
     @property
     def handle(self) -> ds.Handle:
@@ -985,17 +925,9 @@ class DrawerOpeningEnv(gym.Env):
         """``(H, W)`` the episode's initial-belief window (unnormalised, 0/1)."""
         return self._core.rows[0].prior.copy()
 
-    @property
-    def depth_metric(self) -> np.ndarray:
-        return self._core.rows[0].depth_m
-
     def oracle_actions(self) -> list[int]:
         """See :meth:`DrawerCore.oracle_actions`."""
         return self._core.oracle_actions(0)
-
-    def episode_record(self) -> dict[str, np.ndarray]:
-        """The current episode's per-move data (``record=True``), in the tabletop walk format."""
-        return self._core.episode_record(0)
 
 
 class DrawerVectorEnv(TabletopVectorEnv):

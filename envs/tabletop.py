@@ -596,64 +596,28 @@ class TabletopCore:
         self.stepper.close()
 
 
-class TabletopEnv(gym.Env):
-    """One tabletop environment (see the module docstring). Use the registered ids via ``gym.make``.
+class CoreEnv(gym.Env):
+    """A single gymnasium environment over row 0 of a batched core (:class:`TabletopCore` or the drawer's).
 
-    Args:
-        scene: ``"uncluttered"``, ``"cluttered"``, ``"mesh"`` (resampled every episode) or an
-            :class:`envs.Scene` (fixed; the start pixel, goal and noise are still drawn per episode).
-        filter: a registered name (``envs.available_filters()``), a ``tactile_bayes.Filter`` (reset with
-            batch size 1), a factory ``callable(batch_size) -> Filter``, or None for the default
-            (``envs.filters.default_filter_name()``).
-        transition_noise: probability that a pixel move goes in another direction than commanded.
-        observation_noise: standard deviation of Gaussian noise added to every tactile reading (rad/s).
-        depth_noise: None (exact depth), True, a scale factor, a dict or an :class:`envs.DepthNoise`.
-        image_size: depth image and belief size (square); the view always spans 0.64 m of table, so a
-            pixel (and a pixel move) is ``0.64 / image_size`` m at the table.
-        tau: samples per pixel move and finger. A pixel move takes ``sim.substeps_per_move(tau)`` physics
-            steps of 4 ms (16 for tau = 16 or 8; 20 for tau = 5): one sample every ``steps / tau`` steps.
-        max_steps: actions before truncation.
-        render_mode: None or ``"rgb_array"``.
-        record: keep the episode's per-move data for :meth:`episode_record`.
+    One implementation of the gymnasium API and of the camera accessors, shared by the tabletop and
+    drawer environments; a subclass builds ``self._core`` and its action space via :meth:`_attach_core`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
-    task = "localization"
 
-    def __init__(
-        self,
-        scene="uncluttered",
-        filter=None,
-        transition_noise: float = 0.0,
-        observation_noise: float = 0.0,
-        depth_noise=None,
-        image_size: int = 64,
-        tau: int = 16,
-        max_steps: int = 32,
-        render_mode: str | None = None,
-        record: bool = False,
-    ):
+    def _attach_core(self, core, num_actions: int, render_mode: str | None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
         self.render_mode = render_mode
-        self._core = TabletopCore(
-            num_envs=1,
-            task=self.task,
-            scene=scene,
-            filter=filter,
-            transition_noise=transition_noise,
-            observation_noise=observation_noise,
-            depth_noise=depth_noise,
-            image_size=image_size,
-            tau=tau,
-            max_steps=max_steps,
-            record=record,
-        )
-        self.observation_space = self._core.observation_space()
-        self.action_space = spaces.Discrete(NUM_MOVES)
+        self._core = core
+        self.observation_space = core.observation_space()
+        self.action_space = spaces.Discrete(num_actions)
         self._started = False
+
+    def _check_action(self, action) -> int:
+        return check_action(action)
 
     # -- gymnasium API ----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -667,7 +631,7 @@ class TabletopEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("step: call reset() before step()")
-        a = check_action(action)
+        a = self._check_action(action)
         out = self._core.step(np.array([a]), active=[0])
         return (
             self._core.observation(0),
@@ -688,12 +652,12 @@ class TabletopEnv(gym.Env):
 
     # -- the camera and the world -------------------------------------------------------------------------
     @property
-    def camera(self) -> sim.Camera:
+    def camera(self):
         return self._core.camera
 
     @property
     def intrinsic_matrix(self) -> np.ndarray:
-        """``(3, 3)`` ``M_int`` (see :class:`envs.sim.Camera`)."""
+        """``(3, 3)`` ``M_int`` of the depth camera."""
         return self._core.camera.intrinsic_matrix
 
     @property
@@ -702,19 +666,9 @@ class TabletopEnv(gym.Env):
         return self._core.camera.extrinsic_matrix
 
     def world_to_pixel(self, points) -> np.ndarray:
-        """``(N, 3)`` world points -> ``(N, 2)`` float ``(row, col)``; pixel centres are integers."""
+        """``(N, 3)`` world points -> ``(N, 2)`` float ``(row, col)`` (``p ~ M_int M_ext P_w``); pixel centres
+        are integers."""
         return self._core.camera.world_to_pixel(points)
-
-    def pixel_to_world(self, pixels, height: float = sim.HAND_HEIGHT) -> np.ndarray:
-        """``(N, 2)`` ``(row, col)`` -> ``(N, 3)`` world points on the plane ``z = height`` (default: the hand's)."""
-        return self._core.camera.pixel_to_world(pixels, height)
-
-    @property
-    def finger_geometry(self) -> dict[str, Any]:
-        """Fingertips relative to the hand's pixel: ``tip_offsets_px`` (2, 2) at the image centre,
-        ``tip_pixels`` (H, W, 2, 2) everywhere (the perspective view shifts them slightly off-centre),
-        ``tip_radius_px``, ``tip_height_m`` / ``tip_height_norm`` (normalised-depth units), and more."""
-        return self._core.finger_geometry
 
     def filter_env_info(self) -> dict[str, Any]:
         return self._core.env_info()
@@ -728,19 +682,9 @@ class TabletopEnv(gym.Env):
     def model(self) -> mujoco.MjModel:
         return self._core.rows[0].model
 
-    @property
-    def data(self) -> mujoco.MjData:
-        """The episode's MjData as set up at reset (stepping runs in rollout threads; see :meth:`sim_state`)."""
-        return self._core.rows[0].data
-
     def sim_state(self) -> np.ndarray:
         """The current FULLPHYSICS state vector (time, qpos, qvel, ...)."""
         return self._core.rows[0].state.copy()
-
-    @property
-    def scene(self) -> Scene:
-        """The current episode's scene."""
-        return self._core.rows[0].scene
 
     @property
     def depth_metric(self) -> np.ndarray:
@@ -753,6 +697,80 @@ class TabletopEnv(gym.Env):
         (commanded), ``moved`` (T,) int8 (actual), ``tactile`` (T, tau, 2) float32. Recording stops at a
         move that leaves the image."""
         return self._core.episode_record(0)
+
+
+class TabletopEnv(CoreEnv):
+    """One tabletop environment (see the module docstring). Use the registered ids via ``gym.make``.
+
+    Args:
+        scene: ``"uncluttered"``, ``"cluttered"``, ``"mesh"`` (resampled every episode) or an
+            :class:`envs.Scene` (fixed; the start pixel, goal and noise are still drawn per episode).
+        filter: a registered name (``envs.available_filters()``), a ``tactile_bayes.Filter`` (reset with
+            batch size 1), a factory ``callable(batch_size) -> Filter``, or None for the default
+            (``envs.filters.default_filter_name()``).
+        transition_noise: probability that a pixel move goes in another direction than commanded.
+        observation_noise: standard deviation of Gaussian noise added to every tactile reading (rad/s).
+        depth_noise: None (exact depth), True, a scale factor, a dict or an :class:`envs.DepthNoise`.
+        image_size: depth image and belief size (square); the view always spans 0.64 m of table, so a
+            pixel (and a pixel move) is ``0.64 / image_size`` m at the table.
+        tau: samples per pixel move and finger. A pixel move takes ``sim.substeps_per_move(tau)`` physics
+            steps of 4 ms (16 for tau = 16 or 8; 20 for tau = 5): one sample every ``steps / tau`` steps.
+        max_steps: actions before truncation.
+        render_mode: None or ``"rgb_array"``.
+        record: keep the episode's per-move data for :meth:`episode_record`.
+    """
+
+    task = "localization"
+
+    def __init__(
+        self,
+        scene="uncluttered",
+        filter=None,
+        transition_noise: float = 0.0,
+        observation_noise: float = 0.0,
+        depth_noise=None,
+        image_size: int = 64,
+        tau: int = 16,
+        max_steps: int = 32,
+        render_mode: str | None = None,
+        record: bool = False,
+    ):
+        core = TabletopCore(
+            num_envs=1,
+            task=self.task,
+            scene=scene,
+            filter=filter,
+            transition_noise=transition_noise,
+            observation_noise=observation_noise,
+            depth_noise=depth_noise,
+            image_size=image_size,
+            tau=tau,
+            max_steps=max_steps,
+            record=record,
+        )
+        self._attach_core(core, NUM_MOVES, render_mode)
+
+    # -- tabletop specifics ------------------------------------------------------------------------------
+    def pixel_to_world(self, pixels, height: float = sim.HAND_HEIGHT) -> np.ndarray:
+        """``(N, 2)`` ``(row, col)`` -> ``(N, 3)`` world points on the plane ``z = height`` (default: the hand's)."""
+        return self._core.camera.pixel_to_world(pixels, height)
+
+    @property
+    def finger_geometry(self) -> dict[str, Any]:
+        """Fingertips relative to the hand's pixel: ``tip_offsets_px`` (2, 2) at the image centre,
+        ``tip_pixels`` (H, W, 2, 2) everywhere (the perspective view shifts them slightly off-centre),
+        ``tip_radius_px``, ``tip_height_m`` / ``tip_height_norm`` (normalised-depth units), and more."""
+        return self._core.finger_geometry
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The episode's MjData as set up at reset (stepping runs in rollout threads; see :meth:`sim_state`)."""
+        return self._core.rows[0].data
+
+    @property
+    def scene(self) -> Scene:
+        """The current episode's scene."""
+        return self._core.rows[0].scene
 
     @property
     def presets(self) -> dict[str, int]:
