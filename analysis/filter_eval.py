@@ -63,7 +63,7 @@ class Args:
     """write the results here"""
     factorized: str = "tabletop"
     """learned factorized filter: a shipped name (tactile_bayes.available_pretrained()) or a directory"""
-    unet: str = "runs/unet/filter"
+    unet: str = "results/training/unet/filter"
     """learned U-Net filter: a shipped name or a directory"""
     batch: int = 50
     """episodes run through a filter at once (the B of every update)"""

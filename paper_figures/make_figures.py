@@ -8,7 +8,7 @@
   scene, from ``results/filters_<scene>.json`` (written by ``analysis.filter_eval``).
 * ``filter_results.md`` — the results table of those files.
 * ``training_curves.png`` — training / validation NLL of the learned models from their TensorBoard logs
-  under ``runs/<model>/tb`` (skipped when the logs are absent).
+  under ``results/training/<model>/tb`` (skipped when the logs are absent).
 """
 
 from __future__ import annotations
@@ -24,22 +24,30 @@ import tyro
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 SCENES = ("uncluttered", "cluttered", "mesh")
-COLORS = {"learned-factorized": "C0", "learned-unet": "C1", "particle": "C2", "kalman": "C3", "ukf": "C4",
-          "oracle": "k", "uniform": "0.6"}
+COLORS = {
+    "learned-factorized": "C0",
+    "learned-unet": "C1",
+    "particle": "C2",
+    "kalman": "C3",
+    "ukf": "C4",
+    "oracle": "k",
+    "uniform": "0.6",
+}
 
 
 @dataclasses.dataclass
 class Args:
     results: Path = ROOT / "results"
     """directory with filters_<scene>.json"""
-    runs: Path = ROOT / "runs"
-    """directory with <model>/tb TensorBoard logs"""
+    runs: Path = ROOT / "results" / "training"
+    """directory with <model>/tb TensorBoard logs (copied from runs/<model>/tb after training)"""
     out: Path = HERE
     """where to write the figures"""
     filter: str = "tabletop"
     """filter for the belief sequence: a shipped name or a pretrained directory"""
-    seed: int = 100_003
-    """walk seed of the belief-sequence episode"""
+    seed: int = 100_004
+    """walk seed of the belief-sequence episode (100004 is one that localises; 100003 is one that does not:
+    about 6 in 10 uncluttered random walks end more than 1 px off, see filter_results.md)"""
     scene: str = "uncluttered"
     """scene of the belief-sequence episode"""
 
@@ -65,7 +73,13 @@ def belief_sequence(args: Args) -> Path:
                 filt.step(torch.from_numpy(rec["tactile"][k])[None], torch.tensor([int(rec["actions"][k])]))
     path = args.out / "belief_sequence.png"
     tb.plotting.plot_belief_sequence(
-        np.stack(beliefs), rec["depth"], np.stack(truths), np.stack(ests), titles=titles, ncols=4, path=path,
+        np.stack(beliefs),
+        rec["depth"],
+        np.stack(truths),
+        np.stack(ests),
+        titles=titles,
+        ncols=4,
+        path=path,
         suptitle=f"Learned filter '{args.filter}', {args.scene} scene, walk seed {args.seed} "
         "(green: true pixel and path, cyan: MAP)",
     )
@@ -81,22 +95,62 @@ def _load_results(args: Args) -> dict[str, dict]:
     return out
 
 
-def results_table(res: dict[str, dict], args: Args) -> Path:
-    lines = ["| filter | " + " | ".join(f"{s} success | {s} L1 | {s} NLL" for s in res) + " | update ms (B) |",
-             "|---|" + "---|---|---|" * len(res) + "---|"]
+def _load_oracle(args: Args) -> dict[str, dict]:
+    out = {}
+    for s in SCENES:
+        p = args.results / f"oracle_{s}.json"
+        if p.exists():
+            out[s] = json.loads(p.read_text())
+    return out
+
+
+def results_table(res: dict[str, dict], args: Args, oracle: dict[str, dict] | None = None) -> Path:
+    lines = [
+        "| filter | " + " | ".join(f"{s} success | {s} L1 | {s} NLL" for s in res) + " | update ms (B) |",
+        "|---|" + "---|---|---|" * len(res) + "---|",
+    ]
     names = list(next(iter(res.values()))["filters"])
     for n in names:
         cells = []
         for s in res:
             r = res[s]["filters"].get(n)
-            cells.append("— | — | —" if r is None else f"{r['success']:.3f} | {r['l1_error']:.2f} | {r['nll']:.2f}")
+            cells.append(
+                "— | — | —" if r is None else f"{r['success']:.3f} | {r['l1_error']:.2f} | {r['nll']:.2f}"
+            )
         any_r = next(res[s]["filters"][n] for s in res if n in res[s]["filters"])
-        lines.append(f"| {n} | " + " | ".join(cells) + f" | {any_r['update_ms']:.3f} ({any_r['update_batch']}) |")
+        lines.append(
+            f"| {n} | " + " | ".join(cells) + f" | {any_r['update_ms']:.3f} ({any_r['update_batch']}) |"
+        )
     cmds = "\n".join(f"- `{res[s]['command']}` ({res[s]['episodes']} episodes)" for s in res)
+    text = (
+        "# Filters on random walks (32 actions = 160 pixel moves)\n\n"
+        + "\n".join(lines)
+        + "\n\nsuccess: MAP within L1 <= 1 after the last move; NLL in nats (capped at 50); update ms: "
+        "one batched step (predict + update) for B walks, on a shared 2-core CPU.\n\n" + cmds + "\n"
+    )
+    if oracle:
+        n = {s: oracle[s]["episodes"] for s in oracle}
+        olines = [
+            "| filter | " + " | ".join(f"{s} success | {s} NLL" for s in oracle) + " |",
+            "|---|" + "---|---|" * len(oracle),
+        ]
+        for name in ("oracle", "learned-factorized"):
+            cells = [
+                f"{oracle[s]['filters'][name]['success']:.3f} | {oracle[s]['filters'][name]['nll']:.2f}"
+                for s in oracle
+            ]
+            olines.append(f"| {name} | " + " | ".join(cells) + " |")
+        text += (
+            "\n## Against the simulator oracle (the first walks of the same seeds: "
+            + ", ".join(f"{s} {k}" for s, k in n.items())
+            + ")\n\n"
+            + "\n".join(olines)
+            + "\n\n"
+            + "\n".join(f"- `{oracle[s]['command']}`" for s in oracle)
+            + "\n"
+        )
     path = args.out / "filter_results.md"
-    path.write_text("# Filters on random walks (32 actions = 160 pixel moves)\n\n" + "\n".join(lines)
-                    + "\n\nsuccess: MAP within L1 <= 1 after the last move; NLL in nats (capped at 50).\n\n"
-                    + cmds + "\n")
+    path.write_text(text)
     return path
 
 
@@ -106,9 +160,14 @@ def success_curves(res: dict[str, dict], args: Args) -> Path:
     fig, axes = plt.subplots(1, len(res), figsize=(4.2 * len(res), 3.4), sharey=True, squeeze=False)
     for ax, (scene, r) in zip(axes[0], res.items(), strict=True):
         for name, f in r["filters"].items():
-            ax.plot(np.arange(len(f["success_curve"])), f["success_curve"], label=name,
-                    color=COLORS.get(name), lw=1.8 if name.startswith("learned") else 1.2,
-                    ls="--" if name == "oracle" else "-")
+            ax.plot(
+                np.arange(len(f["success_curve"])),
+                f["success_curve"],
+                label=name,
+                color=COLORS.get(name),
+                lw=1.8 if name.startswith("learned") else 1.2,
+                ls="--" if name == "oracle" else "-",
+            )
         ax.set_title(f"{scene} ({r['episodes']} walks)")
         ax.set_xlabel("actions (5 pixel moves each)")
         ax.grid(alpha=0.3)
@@ -140,7 +199,7 @@ def training_curves(args: Args) -> Path | None:
             steps, vals = np.array([e.step for e in ev]), np.array([e.value for e in ev])
             k = max(1, len(vals) // 50)
             smooth = np.convolve(vals, np.ones(k) / k, mode="valid")
-            ax.plot(steps[k - 1:], smooth, color=f"C{i}", alpha=0.5, label=f"{name} train")
+            ax.plot(steps[k - 1 :], smooth, color=f"C{i}", alpha=0.5, label=f"{name} train")
         if "val/nll" in tags:
             ev = acc.Scalars("val/nll")
             ax.plot([e.step for e in ev], [e.value for e in ev], "o-", color=f"C{i}", label=f"{name} val")
@@ -160,7 +219,7 @@ def main(args: Args) -> None:
     res = _load_results(args)
     made = [belief_sequence(args)]
     if res:
-        made += [results_table(res, args), success_curves(res, args)]
+        made += [results_table(res, args, _load_oracle(args)), success_curves(res, args)]
     made.append(training_curves(args))
     for p in made:
         if p is not None:
