@@ -85,6 +85,7 @@ from .render import render_frame
 from .tabletop import (
     MOVES_PER_ACTION,
     TACTILE_LIMIT,
+    BatchedCore,
     CoreEnv,
     _check_int,
     _check_prob,
@@ -267,7 +268,7 @@ class _Row:
     frozen_belief: np.ndarray | None = None
 
 
-class DrawerCore:
+class DrawerCore(BatchedCore):
     """The batched simulator behind the single and vector drawer environments (cf. ``TabletopCore``).
 
     Args:
@@ -486,22 +487,8 @@ class DrawerCore:
         prior[r0:r1, c0:c1] = 1.0
         return prior
 
-    def depth_batch(self) -> torch.Tensor:
-        return torch.from_numpy(np.stack([r.depth for r in self.rows])).to(self.filter_device)
-
     def prior_batch(self) -> torch.Tensor:
         return torch.from_numpy(np.stack([r.prior for r in self.rows])).to(self.filter_device)
-
-    def reset(self, rows: list[int], rngs: list[np.random.Generator]) -> None:
-        """Start new episodes in ``rows`` and restart their beliefs on their window priors."""
-        for i, rng in zip(rows, rngs, strict=True):
-            self.setup_episode(i, rng)
-        with filter_threads():
-            self._reset_filter(rows)
-            estimates = self._estimates()
-            self._beliefs = self.filter.belief.detach().cpu().numpy()
-        for i in rows:
-            self.rows[i].estimate = estimates[i]
 
     def _reset_filter(self, rows: list[int]) -> None:
         if not self._filter_ready or len(rows) == self.num_envs:
@@ -512,9 +499,6 @@ class DrawerCore:
             self._filter_ready = True
         else:
             _reset_filter_rows(self.filter, list(rows), self.depth_batch(), self.prior_batch())
-
-    def _estimates(self) -> np.ndarray:
-        return self.filter.map_estimate().cpu().numpy().astype(np.int64)
 
     # -- physics ------------------------------------------------------------------------------------------
     def _grasp_controls_template(self) -> dict[str, np.ndarray]:
@@ -742,17 +726,6 @@ class DrawerCore:
             infos[i] = self.info(i)
         return {"reward": rewards, "terminated": terminated, "truncated": truncated, "infos": infos}
 
-    def _append_record(self, row: _Row, path, moved, commanded, tactile, inside) -> None:
-        rec = row.record
-        for m in range(MOVES_PER_ACTION):
-            if not inside[m + 1]:
-                rec["open"] = False  # the pixel left the image: the rest of the episode is not recorded
-                return
-            rec["pixels"].append(path[m + 1].copy())
-            rec["actions"].append(int(commanded[m]))
-            rec["moved"].append(int(moved[m]))
-            rec["tactile"].append(tactile[m].copy())
-
     # -- outputs ------------------------------------------------------------------------------------------
     def info(self, i: int) -> dict[str, Any]:
         row = self.rows[i]
@@ -776,27 +749,6 @@ class DrawerCore:
             "depth": row.depth.copy(),
             "belief": np.array(belief, dtype=np.float32),
             "tactile": row.tactile.copy(),
-        }
-
-    def beliefs(self) -> np.ndarray:
-        """``(B, H, W)`` float32 beliefs after the last reset or step."""
-        return self._beliefs
-
-    def episode_record(self, i: int) -> dict[str, np.ndarray]:
-        """Row ``i``'s per-move data in the tabletop walk format (see ``TabletopEnv.episode_record``)."""
-        if not self.record:
-            raise RuntimeError("episode_record: make the environment with record=True")
-        row = self.rows[i]
-        if row.record is None:
-            raise RuntimeError("episode_record: no episode yet; call reset() first")
-        rec = row.record
-        t = len(rec["actions"])
-        return {
-            "depth": row.depth.copy(),
-            "pixels": np.array(rec["pixels"], dtype=np.int16).reshape(t + 1, 2),
-            "actions": np.array(rec["actions"], dtype=np.int8).reshape(t),
-            "moved": np.array(rec["moved"], dtype=np.int8).reshape(t),
-            "tactile": np.array(rec["tactile"], dtype=np.float32).reshape(t, self.tau, 2),
         }
 
     def frame(self, i: int, scale: int = 4) -> np.ndarray:
@@ -854,9 +806,6 @@ class DrawerCore:
         if kind == "cup" and kr > 0:  # from above: overshoot one move down, cross, come up
             return [SOUTH] * (kr + 1) + across + [NORTH, GRASP]
         return [SOUTH if kr > 0 else NORTH] * abs(kr) + across + [GRASP]
-
-    def close(self) -> None:
-        self.stepper.close()
 
 
 class DrawerOpeningEnv(CoreEnv):

@@ -147,7 +147,66 @@ class _Row:
     frozen_belief: np.ndarray | None = None  # the last valid belief of an episode ended by a sim error
 
 
-class TabletopCore:
+class BatchedCore:
+    """What the tabletop and drawer cores share: episodes restarted row by row on one batched filter,
+    per-move recording, and the beliefs handed to the agents. A subclass provides ``setup_episode``,
+    ``_reset_filter``, ``step`` and the per-task observation and info."""
+
+    def reset(self, rows: list[int], rngs: list[np.random.Generator]) -> None:
+        """Start new episodes in ``rows`` and restart their beliefs on the subclass's prior (uniform on the
+        tabletop, the window around the gripper for the drawer)."""
+        for i, rng in zip(rows, rngs, strict=True):
+            self.setup_episode(i, rng)
+        with filter_threads():
+            self._reset_filter(rows)
+            estimates = self._estimates()
+            self._beliefs = self.filter.belief.detach().cpu().numpy()
+        for i in rows:
+            self.rows[i].estimate = estimates[i]
+
+    def depth_batch(self) -> torch.Tensor:
+        return torch.from_numpy(np.stack([r.depth for r in self.rows])).to(self.filter_device)
+
+    def _estimates(self) -> np.ndarray:
+        return self.filter.map_estimate().cpu().numpy().astype(np.int64)
+
+    def _append_record(self, row: _Row, path, moved, commanded, tactile, inside) -> None:
+        rec = row.record
+        for m in range(MOVES_PER_ACTION):
+            if not inside[m + 1]:
+                rec["open"] = False  # the pixel left the image: the rest of the episode is not recorded
+                return
+            rec["pixels"].append(path[m + 1].copy())
+            rec["actions"].append(int(commanded[m]))
+            rec["moved"].append(int(moved[m]))
+            rec["tactile"].append(tactile[m].copy())
+
+    def beliefs(self) -> np.ndarray:
+        """``(B, H, W)`` float32 beliefs after the last reset or step."""
+        return self._beliefs
+
+    def episode_record(self, i: int) -> dict[str, np.ndarray]:
+        """Row ``i``'s per-move data (see :meth:`CoreEnv.episode_record`)."""
+        if not self.record:
+            raise RuntimeError("episode_record: make the environment with record=True")
+        row = self.rows[i]
+        if row.record is None:
+            raise RuntimeError("episode_record: no episode yet; call reset() first")
+        rec = row.record
+        t = len(rec["actions"])
+        return {
+            "depth": row.depth.copy(),
+            "pixels": np.array(rec["pixels"], dtype=np.int16).reshape(t + 1, 2),
+            "actions": np.array(rec["actions"], dtype=np.int8).reshape(t),
+            "moved": np.array(rec["moved"], dtype=np.int8).reshape(t),
+            "tactile": np.array(rec["tactile"], dtype=np.float32).reshape(t, self.tau, 2),
+        }
+
+    def close(self) -> None:
+        self.stepper.close()
+
+
+class TabletopCore(BatchedCore):
     """The batched simulator behind both the single and the vector environments.
 
     ``num_envs`` rows share one batched filter (``B = num_envs``) and advance their physics in one
@@ -330,20 +389,6 @@ class TabletopCore:
                 "open": True,
             }
 
-    def depth_batch(self) -> torch.Tensor:
-        return torch.from_numpy(np.stack([r.depth for r in self.rows])).to(self.filter_device)
-
-    def reset(self, rows: list[int], rngs: list[np.random.Generator]) -> None:
-        """Start new episodes in ``rows`` and restart their beliefs (uniform prior)."""
-        for i, rng in zip(rows, rngs, strict=True):
-            self.setup_episode(i, rng)
-        with filter_threads():
-            self._reset_filter(rows)
-            estimates = self._estimates()
-            self._beliefs = self.filter.belief.detach().cpu().numpy()
-        for i in rows:
-            self.rows[i].estimate = estimates[i]
-
     def _reset_filter(self, rows: list[int]) -> None:
         if not self._filter_ready or len(rows) == self.num_envs:
             if any(r.depth is None for r in self.rows):  # rows never started cannot be part of the batch
@@ -353,9 +398,6 @@ class TabletopCore:
             self._filter_ready = True
         else:
             reset_rows(self.filter, rows, self.depth_batch())
-
-    def _estimates(self) -> np.ndarray:
-        return self.filter.map_estimate().cpu().numpy().astype(np.int64)
 
     # -- stepping -----------------------------------------------------------------------------------------
     def step(self, actions: np.ndarray, active: list[int], resetting: list[int] = (), reset_rngs=()) -> dict:
@@ -514,17 +556,6 @@ class TabletopCore:
             return int(np.abs(row.pixel - row.estimate).sum()) <= LOCALIZATION_EPSILON
         return int(np.abs(row.pixel - row.goal).sum()) <= NAVIGATION_EPSILON
 
-    def _append_record(self, row: _Row, path, moved, commanded, tactile, inside) -> None:
-        rec = row.record
-        for m in range(MOVES_PER_ACTION):
-            if not inside[m + 1]:
-                rec["open"] = False  # the pixel left the image: the rest of the episode is not recorded
-                return
-            rec["pixels"].append(path[m + 1].copy())
-            rec["actions"].append(int(commanded[m]))
-            rec["moved"].append(int(moved[m]))
-            rec["tactile"].append(tactile[m].copy())
-
     # -- outputs ------------------------------------------------------------------------------------------
     def info(self, i: int) -> dict[str, Any]:
         row = self.rows[i]
@@ -554,26 +585,6 @@ class TabletopCore:
             obs["goal"] = goal
         return obs
 
-    def beliefs(self) -> np.ndarray:
-        """``(B, H, W)`` float32 beliefs after the last reset or step."""
-        return self._beliefs
-
-    def episode_record(self, i: int) -> dict[str, np.ndarray]:
-        if not self.record:
-            raise RuntimeError("episode_record: make the environment with record=True")
-        row = self.rows[i]
-        if row.record is None:
-            raise RuntimeError("episode_record: no episode yet; call reset() first")
-        rec = row.record
-        t = len(rec["actions"])
-        return {
-            "depth": row.depth.copy(),
-            "pixels": np.array(rec["pixels"], dtype=np.int16).reshape(t + 1, 2),
-            "actions": np.array(rec["actions"], dtype=np.int8).reshape(t),
-            "moved": np.array(rec["moved"], dtype=np.int8).reshape(t),
-            "tactile": np.array(rec["tactile"], dtype=np.float32).reshape(t, self.tau, 2),
-        }
-
     def frame(self, i: int, scale: int = 4) -> np.ndarray:
         row = self.rows[i]
         if row.depth is None:
@@ -591,9 +602,6 @@ class TabletopCore:
         if self.task == "navigation":
             sp["goal"] = spaces.Box(0.0, 1.0, (n, n), np.float32)
         return spaces.Dict(sp)
-
-    def close(self) -> None:
-        self.stepper.close()
 
 
 class CoreEnv(gym.Env):
