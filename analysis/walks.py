@@ -16,9 +16,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
-from gymnasium.utils import seeding
 
-from tactile_bayes.actions import MOVE_DELTAS, NUM_MOVES
+from envs.walks import run_walks
+from tactile_bayes.actions import MOVE_DELTAS
 
 MOVES_PER_ACTION = 5
 _DELTAS = np.array(MOVE_DELTAS, dtype=np.int64)
@@ -88,49 +88,11 @@ def generate_walks(
         max_steps=actions,
         record=True,
     )
-    try:
-        todo = list(range(first_episode, episodes))
-        while todo:
-            batch, todo = todo[: core.num_envs], todo[core.num_envs :]
-            yield from _walk_batch(core, batch, seed, episodes, actions, image_size)
-    finally:
-        core.close()
-
-
-def _walk_batch(core, batch: list[int], seed: int, episodes: int, actions: int, image_size: int):
-    rows = list(range(len(batch)))
-    attempt = dict.fromkeys(rows, 0)
-    done: dict[int, dict] = {}
-    # the batched filter needs every row started: rows beyond a short last batch idle on a dummy episode
-    idle = list(range(len(batch), core.num_envs))
-    first = True
-    while len(done) < len(batch):
-        pending = [r for r in rows if r not in done]
-        env_seeds = {r: seed + batch[r] + attempt[r] * episodes for r in pending}
-        reset_rows = pending + (idle if first else [])
-        seeds = [env_seeds.get(r, seed) for r in reset_rows]
-        core.reset(reset_rows, [seeding.np_random(s)[0] for s in seeds])
-        first = False
-        policy = {r: np.random.default_rng([seed, batch[r], attempt[r]]) for r in pending}
-        left = set()
-        for _ in range(actions):
-            act = np.zeros(core.num_envs, np.int64)
-            live = [r for r in pending if r not in left]
-            if not live:
-                break
-            for r in live:
-                choices = on_table_actions(core.rows[r].pixel, image_size)
-                act[r] = policy[r].choice(choices) if len(choices) else policy[r].integers(NUM_MOVES)
-            out = core.step(act, active=live)
-            for r in live:
-                if out["terminated"][r] or "sim_error" in out["infos"][r]:
-                    left.add(r)
-        for r in pending:
-            if r in left:
-                attempt[r] += 1
-                continue
-            rec = core.episode_record(r)
-            rec["seeds"] = np.int64(env_seeds[r])
-            done[r] = rec
-    for r in rows:
-        yield done[r]
+    yield from run_walks(
+        core,
+        episodes,
+        seed,
+        actions,
+        first_episode,
+        lambda core, r: lambda pixel: on_table_actions(pixel, image_size),
+    )

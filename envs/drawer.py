@@ -71,7 +71,6 @@ import mujoco
 import numpy as np
 import torch
 from gymnasium import spaces
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 
 from tactile_bayes import DegenerateLikelihoodError
@@ -93,6 +92,7 @@ from .tabletop import (
     filter_device,
 )
 from .vector import TabletopVectorEnv, _autoreset_mode
+from .walks import run_walks
 
 GRASP = 4
 NUM_ACTIONS = 5
@@ -1017,51 +1017,9 @@ def generate_drawer_walks(
         max_displacement=max_displacement,
         record=True,
     )
-    try:
-        todo = list(range(first_episode, episodes))
-        while todo:
-            batch, todo = todo[: core.num_envs], todo[core.num_envs :]
-            yield from _walk_batch(core, batch, seed, episodes, actions)
-    finally:
-        core.close()
 
+    def allowed(core: DrawerCore, r: int):
+        region = walk_region(core.rows[r].handle_pixel, core.image_size, core.pitch, core.max_displacement)
+        return lambda pixel: _region_actions(pixel, region)
 
-def _walk_batch(core: DrawerCore, batch: list[int], seed: int, episodes: int, actions: int):
-    rows = list(range(len(batch)))
-    attempt = dict.fromkeys(rows, 0)
-    done: dict[int, dict] = {}
-    idle = list(range(len(batch), core.num_envs))  # a short last batch: spare rows idle on a dummy episode
-    first = True
-    while len(done) < len(batch):
-        pending = [r for r in rows if r not in done]
-        env_seeds = {r: seed + batch[r] + attempt[r] * episodes for r in pending}
-        reset_rows = pending + (idle if first else [])
-        core.reset(reset_rows, [seeding.np_random(env_seeds.get(r, seed))[0] for r in reset_rows])
-        first = False
-        policy = {r: np.random.default_rng([seed, batch[r], attempt[r]]) for r in pending}
-        regions = {
-            r: walk_region(core.rows[r].handle_pixel, core.image_size, core.pitch, core.max_displacement)
-            for r in pending
-        }
-        left = set()
-        for _ in range(actions):
-            live = [r for r in pending if r not in left]
-            if not live:
-                break
-            act = np.zeros(core.num_envs, np.int64)
-            for r in live:
-                choices = _region_actions(core.rows[r].pixel, regions[r])
-                act[r] = policy[r].choice(choices) if len(choices) else policy[r].integers(NUM_MOVES)
-            out = core.step(act, active=live)
-            for r in live:
-                if out["terminated"][r] or "sim_error" in out["infos"][r]:
-                    left.add(r)
-        for r in pending:
-            if r in left:
-                attempt[r] += 1
-                continue
-            rec = core.episode_record(r)
-            rec["seeds"] = np.int64(env_seeds[r])
-            done[r] = rec
-    for r in rows:
-        yield done[r]
+    yield from run_walks(core, episodes, seed, actions, first_episode, allowed)
