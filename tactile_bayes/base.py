@@ -93,7 +93,7 @@ class Filter(abc.ABC):
     @property
     def belief(self) -> torch.Tensor:
         """``(B, H, W)`` probabilities, each filter's summing to 1; always finite."""
-        return self.log_belief.exp()
+        return exp_flush(self.log_belief)
 
     def map_estimate(self) -> torch.Tensor:
         """``(B, 2)`` long: the ``(row, col)`` of the most probable cell (first one on ties)."""
@@ -105,7 +105,7 @@ class Filter(abc.ABC):
     def entropy(self) -> torch.Tensor:
         """``(B,)`` Shannon entropy in nats of the gridded belief, ``-sum_s b(s) log b(s)`` (0 log 0 = 0)."""
         lb = self.log_belief
-        p = lb.exp()
+        p = exp_flush(lb)
         return -(p * torch.where(p > 0, lb, torch.zeros_like(lb))).flatten(1).sum(dim=1)
 
     # -- helpers for subclasses -------------------------------------------------------------------
@@ -130,6 +130,21 @@ class Filter(abc.ABC):
         return check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
 
 
+# Below this, exp underflows float32's normal range (exp(-87.3) = 1.18e-38).
+_EXP_FLOOR = -87.0
+
+
+def exp_flush(x: torch.Tensor) -> torch.Tensor:
+    """``exp(x)``, with results below float32's smallest normal number flushed to exactly 0.
+
+    Why: torch's vectorised ``exp`` leaves its fast path for arguments that underflow (-inf included):
+    measured 6 us for a (8, 64, 64) tensor of ordinary values, 205 us when it is all -inf, 850 us when it
+    is all -200. Log-space beliefs are full of such values. Clamping the argument and zeroing those
+    entries changes no result by more than 1.2e-38 relative to the largest term it is summed with.
+    """
+    return torch.where(x < _EXP_FLOOR, 0.0, torch.exp(x.clamp(min=_EXP_FLOOR)))
+
+
 def normalise_log(log_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``log p - logsumexp(log p)`` per filter over the grid, and the log normaliser ``(B,)``.
 
@@ -144,7 +159,7 @@ def normalise_log(log_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     shifted = log_p - peak[:, None, None]
     # every shifted value is <= 0 with a 0 among them, so the plain sum of exps cannot overflow
     # (and is ~5x faster than torch.logsumexp on these shapes)
-    log_z_rel = shifted.flatten(1).exp().sum(dim=1).log()
+    log_z_rel = exp_flush(shifted.flatten(1)).sum(dim=1).log()
     safe = torch.where(torch.isfinite(log_z_rel), log_z_rel, torch.zeros_like(log_z_rel))
     return shifted - safe[:, None, None], log_z_rel + peak
 

@@ -22,6 +22,7 @@ from torch import nn
 
 from ._checks import check_action, check_shape
 from .actions import MOVE_DELTAS, NUM_MOVES
+from .base import exp_flush
 
 
 class KernelTransition(nn.Module):
@@ -93,16 +94,35 @@ class KernelTransition(nn.Module):
         # One term per displacement o = (dr, dc) that some filter in the batch can take: bel shifted by o
         # (padded with -inf), weighted by w[o]. Terms are combined by an elementwise log-sum-exp, which is
         # several times faster than stacking them and reducing over a strided dimension.
+        centre = r * k + r
         with torch.no_grad():
-            used = torch.isfinite(log_k).flatten(1).any(dim=0).nonzero().flatten().tolist()
+            finite = torch.isfinite(log_k).flatten(1)
+            finite[:, centre] = False  # the centre tap is the stay term below
+            used = finite.any(dim=0).nonzero().flatten().tolist()
+            single = bool((finite.sum(dim=1) <= 1).all())
         terms = [log_belief + self.log_stay(h, w, log_belief.device, log_belief.dtype)[action]]
-        for idx in used:
-            dr, dc = idx // k - r, idx % k - r
-            if (dr == 0 and dc == 0) or abs(dr) >= h or abs(dc) >= w:
-                continue
-            src = log_belief[:, max(-dr, 0) : h + min(-dr, 0), max(-dc, 0) : w + min(-dc, 0)]
-            shifted = F.pad(src, (max(dc, 0), max(-dc, 0), max(dr, 0), max(-dr, 0)), value=-math.inf)
-            terms.append(shifted + log_k[:, idx // k, idx % k, None, None])
+        if single and len(used) > 1:
+            # Each filter moves in one direction only (a noise-free or pruned kernel) but the batch mixes
+            # directions: fill one term with each filter's own shift instead of one term per direction.
+            tap = finite.float().argmax(dim=1)
+            lw = log_k.flatten(1).gather(1, tap[:, None])[:, 0, None, None]  # each filter's own tap weight
+            moved = None
+            for idx in used:
+                shifted = _shift(log_belief, idx // k - r, idx % k - r)
+                mine = (tap == idx)[:, None, None]
+                moved = (
+                    torch.where(mine, shifted, -math.inf)
+                    if moved is None
+                    else torch.where(mine, shifted, moved)
+                )
+            moved = moved + lw
+            terms.append(moved)
+        else:
+            for idx in used:
+                dr, dc = idx // k - r, idx % k - r
+                if abs(dr) >= h or abs(dc) >= w:
+                    continue
+                terms.append(_shift(log_belief, dr, dc) + log_k[:, idx // k, idx % k, None, None])
         return _logsumexp_terms(terms)
 
     def log_prob(
@@ -130,16 +150,30 @@ class KernelTransition(nn.Module):
         return {"num_actions": self.num_actions, "kernel_size": self.kernel_size}
 
 
+def _shift(log_belief: torch.Tensor, dr: int, dc: int) -> torch.Tensor:
+    """``out[s] = log_belief[s - (dr, dc)]``, ``-inf`` where ``s - (dr, dc)`` is off the grid."""
+    h, w = log_belief.shape[-2:]
+    if abs(dr) >= h or abs(dc) >= w:
+        return torch.full_like(log_belief, -math.inf)
+    src = log_belief[..., max(-dr, 0) : h + min(-dr, 0), max(-dc, 0) : w + min(-dc, 0)]
+    return F.pad(src, (max(dc, 0), max(-dc, 0), max(dr, 0), max(-dr, 0)), value=-math.inf)
+
+
 def _logsumexp_terms(terms: list[torch.Tensor]) -> torch.Tensor:
-    """``log sum_i exp(terms[i])`` elementwise, exact for -inf entries (all -inf gives -inf, never NaN)."""
+    """``log sum_i exp(terms[i])`` elementwise, exact for -inf entries (all -inf gives -inf, never NaN).
+
+    Written to stay on torch's fast paths: ``log(0)`` and ``isfinite`` cost 30x and 10x an addition on
+    these tensors (measured), so cells whose terms are all -inf are found by one comparison and the log
+    only ever sees sums >= 1 (the largest term contributes exp(0))."""
     peak = terms[0]
     for t in terms[1:]:
         peak = torch.maximum(peak, t)
-    safe = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+    empty = peak == -math.inf  # the inputs are never NaN or +inf (validated upstream)
+    safe = torch.where(empty, 0.0, peak)
     total = torch.zeros_like(peak)
     for t in terms:
-        total += (t - safe).exp()
-    return total.log() + safe
+        total += exp_flush(t - safe)
+    return torch.where(empty, -math.inf, total.clamp_min(1.0).log() + safe)
 
 
 class ShiftTransition(KernelTransition):
