@@ -555,20 +555,4 @@ class Stepper(sim.Stepper):
 
     def run_controls(self, models, states: np.ndarray, controls: np.ndarray, signatures: list) -> np.ndarray:
         """``states`` ``(B, nstate)``, ``controls`` ``(B, nstep, nu + 3)`` -> ``(B, nstep, nstate)``."""
-        if any(s != signatures[0] for s in signatures[1:]):
-            raise RuntimeError("Stepper.run_controls: models of different sizes cannot share rollout threads")
-        b, nstep, _ = controls.shape
-        datas = self._thread_datas(models[0], signatures[0])
-        out = np.empty((b, nstep, states.shape[1]))
-        self._rollout.rollout(
-            list(models),
-            datas,
-            initial_state=np.ascontiguousarray(states, dtype=np.float64),
-            control=np.ascontiguousarray(controls, dtype=np.float64),
-            control_spec=self.CONTROL_SPEC,
-            skip_checks=True,
-            nstep=nstep,
-            initial_warmstart=np.zeros((b, models[0].nv)),
-            state=out,
-        )
-        return out
+        return self.run(models, states, controls, signatures, control_spec=self.CONTROL_SPEC)

@@ -555,10 +555,13 @@ class Stepper:
         states: np.ndarray,
         mocap: np.ndarray,
         signatures: list | None = None,
+        control_spec: int = int(mujoco.mjtState.mjSTATE_MOCAP_POS),
     ) -> np.ndarray:
         """``states`` ``(B, nstate)``, ``mocap`` ``(B, nstep, 3)`` -> states after each step ``(B, nstep, nstate)``.
 
         ``signatures`` (the models' :func:`size_signature`, if the caller keeps them) saves recomputing them.
+        ``control_spec`` says what each step's control vector holds (default: the mocap position only; the
+        drawer adds its grip actuators' ``ctrl`` in front).
         """
         sigs = signatures if signatures is not None else [size_signature(m) for m in models]
         if any(s != sigs[0] for s in sigs[1:]):
@@ -571,7 +574,7 @@ class Stepper:
             datas,
             initial_state=np.ascontiguousarray(states, dtype=np.float64),
             control=np.ascontiguousarray(mocap, dtype=np.float64),
-            control_spec=int(mujoco.mjtState.mjSTATE_MOCAP_POS),
+            control_spec=control_spec,
             skip_checks=True,
             nstep=nstep,
             initial_warmstart=np.zeros((b, models[0].nv)),
