@@ -91,7 +91,7 @@ from .tabletop import (
     _check_sigma,
     filter_device,
 )
-from .vector import TabletopVectorEnv, _autoreset_mode
+from .vector import TabletopVectorEnv
 from .walks import run_walks
 
 GRASP = 4
@@ -886,41 +886,10 @@ class DrawerVectorEnv(TabletopVectorEnv):
     """
 
     task = "drawer"
+    num_actions = NUM_ACTIONS
 
-    def __init__(
-        self,
-        num_envs: int,
-        *,
-        autoreset_mode=AutoresetMode.NEXT_STEP,
-        nthread=None,
-        render_mode=None,
-        **kwargs,
-    ):
-        import os
-
-        from gymnasium.vector.utils import batch_space
-
-        if nthread is None:
-            nthread = min(int(num_envs), os.cpu_count() or 1) if int(num_envs) > 1 else 0
-        if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        self._core = DrawerCore(num_envs=num_envs, task="drawer", nthread=nthread, **kwargs)
-        self.num_envs = self._core.num_envs
-        self.render_mode = render_mode
-        self.autoreset_mode = _autoreset_mode(autoreset_mode)
-        self.metadata = {
-            "autoreset_mode": self.autoreset_mode,
-            "render_modes": ["rgb_array"],
-            "render_fps": 4,
-        }
-        self.single_observation_space = self._core.observation_space()
-        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
-        self._needs_reset = np.zeros(self.num_envs, bool)
-        self._final_obs: list[dict | None] = [None] * self.num_envs
-        self._started = False
+    def _make_core(self, num_envs: int, nthread: int, **kwargs):
+        return DrawerCore(num_envs=num_envs, task="drawer", nthread=nthread, **kwargs)
 
     def _check_actions(self, actions) -> np.ndarray:
         a = np.asarray(actions)

@@ -50,9 +50,16 @@ def _autoreset_mode(mode) -> AutoresetMode:
 
 
 class TabletopVectorEnv(VectorEnv):
-    """``num_envs`` tabletop environments stepped together (see the module docstring)."""
+    """``num_envs`` tabletop environments stepped together (see the module docstring).
+
+    A subclass over another batched core (the drawer's) overrides :meth:`_make_core` and
+    ``num_actions``; seeding, autoreset and batching are shared."""
 
     task = "localization"
+    num_actions = 4
+
+    def _make_core(self, num_envs: int, nthread: int, **kwargs):
+        return TabletopCore(num_envs=num_envs, task=self.task, nthread=nthread, **kwargs)
 
     def __init__(
         self,
@@ -67,7 +74,7 @@ class TabletopVectorEnv(VectorEnv):
             nthread = min(int(num_envs), os.cpu_count() or 1) if int(num_envs) > 1 else 0
         if render_mode is not None and render_mode != "rgb_array":
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        self._core = TabletopCore(num_envs=num_envs, task=self.task, nthread=nthread, **kwargs)
+        self._core = self._make_core(num_envs, nthread, **kwargs)
         self.num_envs = self._core.num_envs
         self.render_mode = render_mode
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
@@ -77,7 +84,7 @@ class TabletopVectorEnv(VectorEnv):
             "render_fps": 4,
         }
         self.single_observation_space = self._core.observation_space()
-        self.single_action_space = spaces.Discrete(4)
+        self.single_action_space = spaces.Discrete(self.num_actions)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
