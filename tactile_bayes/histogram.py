@@ -15,7 +15,7 @@ from typing import Any, Literal
 import torch
 
 from ._checks import check_image
-from .base import DegenerateLikelihoodError, Filter, check_prior, normalise_log
+from .base import DegenerateLikelihoodError, Filter, check_prior, encode_for, normalise_log
 from .transitions import KernelTransition
 
 
@@ -174,13 +174,8 @@ class HistogramFilter(Filter):
             self._log_belief = self._log_belief.to(device)
             self._log_prior = self._log_prior.to(device)
             self.image = self.image.to(device)
-            self.image_encoding = None if self.image is None else self._reencode()
+            self.image_encoding = encode_for(self.observation_model, self.image)
         return self
-
-    def _reencode(self):
-        from .base import encode_for
-
-        return encode_for(self.observation_model, self.image)
 
     def save_pretrained(self, path, metadata: dict | None = None):
         """Write ``config.json`` + ``model.safetensors`` to directory ``path`` (see :mod:`tactile_bayes.pretrained`)."""
