@@ -60,6 +60,7 @@ import torch
 
 from tactile_bayes._io import atomic_write
 from tactile_bayes.actions import MOVE_DELTAS, NUM_MOVES
+from tactile_bayes.cli import UserError
 
 FORMAT = "tactile-bayes-walks"
 FORMAT_VERSION = 1
@@ -78,7 +79,7 @@ FIELDS: dict[str, tuple[str, np.dtype, int]] = {
 }
 
 
-class DatasetError(ValueError):
+class DatasetError(ValueError, UserError):
     """A walks directory or shard that is missing, truncated, corrupt or inconsistent."""
 
 

@@ -7,7 +7,8 @@ actions that keep the gripper on the table), recorded once and replayed through 
 filters see identical readings. Filters:
 
 * ``learned-factorized``, ``learned-unet``: HistogramFilter with the trained ConvTransition and the
-  factorized / U-Net observation model (``--factorized`` / ``--unet`` pretrained directories).
+  factorized / U-Net observation model (``--factorized`` / ``--unet``: the shipped ``tabletop`` /
+  ``tabletop-unet`` by default, or pretrained directories).
 * ``particle``, ``kalman``, ``ukf``: the comparators, given the *same* learned observation model (the
   factorized one, tempered by the histogram filter's calibrated ``likelihood_scale``), so the
   comparison isolates the belief representation.
@@ -31,18 +32,17 @@ import json
 import math
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 
 import tactile_bayes as tb
 from tactile_bayes import metrics
 from tactile_bayes._io import atomic_write
+from tactile_bayes.cli import UserError, command_line, require, run
 
 from .walks import MOVES_PER_ACTION, generate_walks
 
@@ -63,8 +63,9 @@ class Args:
     """write the results here"""
     factorized: str = "tabletop"
     """learned factorized filter: a shipped name (tactile_bayes.available_pretrained()) or a directory"""
-    unet: str = "results/training/unet/filter"
-    """learned U-Net filter: a shipped name or a directory"""
+    unet: str = "tabletop-unet"
+    """learned U-Net filter: a shipped name (the paper's U-Net f_O trained on the uncluttered walks ships as
+    tabletop-unet) or a directory"""
     batch: int = 50
     """episodes run through a filter at once (the B of every update)"""
     particles: int = 1000
@@ -154,15 +155,18 @@ def run_filter(name: str, built, walks: dict, args: Args) -> dict:
         with torch.inference_mode():
             filt.reset(depth)
             curve[0] += metrics.success(filt.map_estimate(), pixels[:, 0]).sum().item()
-            for k in range(t):
+            # one action's moves at a time, as the environments step them: the filter may score all
+            # their readings in one model call (step_moves); update_ms is the time per move
+            for k0 in range(0, t, MOVES_PER_ACTION):
+                k1 = min(k0 + MOVES_PER_ACTION, t)
                 if name != "uniform":  # the no-information baseline never updates
                     t0 = time.perf_counter()
-                    filt.step(tact[:, k], acts[:, k])
-                    step_times.append(time.perf_counter() - t0)
-                if (k + 1) % MOVES_PER_ACTION == 0:
+                    filt.step_moves(tact[:, k0:k1], acts[:, k0:k1])
+                    step_times.append((time.perf_counter() - t0) / (k1 - k0))
+                if k1 % MOVES_PER_ACTION == 0:
                     est = filt.map_estimate()
-                    curve[(k + 1) // MOVES_PER_ACTION] += metrics.success(est, pixels[:, k + 1]).sum().item()
-                bar.update(n)
+                    curve[k1 // MOVES_PER_ACTION] += metrics.success(est, pixels[:, k1]).sum().item()
+                bar.update(n * (k1 - k0))
             truth = pixels[:, -1]
             est = filt.map_estimate()
             bel, lb = filt.belief, filt.log_belief
@@ -207,12 +211,40 @@ def record_walks(args: Args) -> dict:
     return {k: np.stack([r[k] for r in recs]) for k in recs[0]}
 
 
-def main(args: Args) -> dict:
-    torch.set_num_threads(args.threads)
+def check_args(args: Args) -> list[str]:
+    """The filter names to run, after checking every argument (raises ``ArgumentError``)."""
     names = [n.strip() for n in args.filters.split(",") if n.strip()]
     unknown = [n for n in names if n not in ALL_FILTERS]
-    if unknown:
-        raise SystemExit(f"unknown filters {unknown}; choose from {list(ALL_FILTERS)}")
+    require(not unknown, f"--filters: unknown filters {unknown}; choose from {list(ALL_FILTERS)}")
+    require(bool(names), f"--filters: expected at least one of {list(ALL_FILTERS)}")
+    scenes = ("uncluttered", "cluttered", "mesh")
+    require(args.scene in scenes, f"--scene: unknown scene {args.scene!r}; expected one of {list(scenes)}")
+    for name in ("episodes", "batch", "particles", "actions", "threads"):
+        v = getattr(args, name)
+        require(v >= 1, f"--{name}: expected an integer >= 1, got {v}")
+    require(
+        math.isfinite(args.transition_noise) and 0.0 <= args.transition_noise < 1.0,
+        f"--transition-noise: expected a probability in [0, 1), got {args.transition_noise}",
+    )
+    require(
+        math.isfinite(args.observation_noise) and args.observation_noise >= 0.0,
+        f"--observation-noise: expected a standard deviation >= 0, got {args.observation_noise}",
+    )
+    needs = {"factorized": {"learned-factorized", "particle", "kalman", "ukf"}, "unet": {"learned-unet"}}
+    for flag, users in needs.items():
+        source = getattr(args, flag)
+        if users & set(names) and source not in tb.available_pretrained():
+            require(
+                Path(source).is_dir(),
+                f"--{flag}: {source!r} is neither a shipped filter {tb.available_pretrained()} nor a "
+                "directory written by save_pretrained",
+            )
+    return names
+
+
+def main(args: Args) -> dict:
+    names = check_args(args)
+    torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     walks = record_walks(args)
     walk_s = time.perf_counter() - t0
@@ -224,7 +256,7 @@ def main(args: Args) -> dict:
         "transition_noise": args.transition_noise,
         "observation_noise": args.observation_noise,
         "filters": {},
-        "command": "python -m analysis.filter_eval " + " ".join(sys.argv[1:]),
+        "command": command_line(),
         "hardware": {"machine": platform.machine(), "torch_threads": args.threads, "cpus": os.cpu_count()},
         "walk_seconds": round(walk_s, 1),
     }
@@ -233,7 +265,7 @@ def main(args: Args) -> dict:
         same = ("scene", "episodes", "seed", "transition_noise", "observation_noise", "moves_per_episode")
         clash = {k: (old.get(k), result[k]) for k in same if old.get(k) != result[k]}
         if clash:
-            raise SystemExit(f"--merge: {args.json} holds other walks {clash}")
+            raise UserError(f"--merge: {args.json} holds other walks {clash}")
         result["filters"] = old["filters"]
         result["command"] = old["command"] + " ; " + result["command"]
     for name in names:
@@ -255,4 +287,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    run(main, Args, prog="python -m analysis.filter_eval")

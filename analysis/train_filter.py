@@ -37,18 +37,19 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import torch
-import torch.nn.functional as F
-from torch import nn
 
-from analysis.dataset import MoveDataset, Walks, load_walks, split_episodes
 from tactile_bayes._io import atomic_write
-from tactile_bayes.histogram import HistogramFilter
-from tactile_bayes.models import FactorizedObservationModel, UNetObservationModel
-from tactile_bayes.transitions import ConvTransition
+from tactile_bayes.cli import ArgumentError, UserError, command_line, run
+
+if TYPE_CHECKING:  # torch and the models are imported where they are used, so --help needs neither
+    import torch
+    from torch import nn
+
+    from analysis.dataset import MoveDataset, Walks
+    from tactile_bayes.transitions import ConvTransition
 
 CHECKPOINT_FORMAT = "tactile-bayes-train-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -122,12 +123,19 @@ class Args:
     """show a tqdm progress bar"""
 
 
-class CheckpointError(ValueError):
+class CheckpointError(ValueError, UserError):
     """A checkpoint that is missing, corrupt or belongs to a different run."""
+
+
+class OutputExistsError(FileExistsError, UserError):
+    """``--out`` already holds a run, and ``--resume`` was not given."""
 
 
 # -- models ---------------------------------------------------------------------------------------
 def build_models(args: Args, image_size: int, tau: int, obs_scale: float) -> tuple[nn.Module, ConvTransition]:
+    from tactile_bayes.models import FactorizedObservationModel, UNetObservationModel
+    from tactile_bayes.transitions import ConvTransition
+
     if args.kernel_size < 3 or args.kernel_size % 2 == 0:
         raise ValueError(
             f"kernel_size: expected an odd integer >= 3 (a one-pixel move must fit), got {args.kernel_size}"
@@ -174,6 +182,9 @@ def losses(
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean ``loss_O`` and ``loss_T`` (module docstring) over a grouped batch."""
+    import torch
+    import torch.nn.functional as F
+
     tactile = batch["tactile"]
     if noise > 0:
         tactile = tactile + noise * torch.randn(tactile.shape, generator=generator, dtype=tactile.dtype)
@@ -187,12 +198,20 @@ def losses(
     return obs, -lp.mean()
 
 
-@torch.inference_mode()
 def validate(
     model, transition: ConvTransition, data: MoveDataset, grid: tuple[int, int], groups: int, moves: int
 ) -> dict[str, float]:
     """Validation metrics over every move of ``data``: ``nll`` (mean -log softmax f_O at the true pixel),
     ``top1`` (argmax is the true pixel), ``within1`` (argmax within L1 <= 1), ``transition_nll``."""
+    import torch
+
+    with torch.inference_mode():
+        return _validate(model, transition, data, grid, groups, moves)
+
+
+def _validate(model, transition, data, grid: tuple[int, int], groups: int, moves: int) -> dict[str, float]:
+    import torch
+
     h, w = grid
     tot = {"nll": 0.0, "top1": 0.0, "within1": 0.0, "transition_nll": 0.0}
     n = 0
@@ -220,6 +239,8 @@ def validate(
 def _optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
     """Flatten an optimizer state dict: tensors (``optim.<param>.<key>``) and JSON (hyper-parameters and
     non-tensor state), so a checkpoint needs no pickle."""
+    import torch
+
     sd = opt.state_dict()
     tensors, scalars = {}, {}
     for pid, state in sd["state"].items():
@@ -315,6 +336,8 @@ def _seed_of(*words: int) -> int:
 
 
 def _hardware() -> dict:
+    import torch
+
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
@@ -337,33 +360,51 @@ def _check_args(args: Args) -> None:
     for k in positive:
         v = getattr(args, k)
         if v < (0 if k == "warmup_steps" else 1):
-            raise ValueError(f"{k}: expected a positive integer, got {v}")
+            raise ArgumentError(f"{k}: expected a positive integer, got {v}")
     for k in ("lr", "transition_lr"):
         if not getattr(args, k) > 0:
-            raise ValueError(f"{k}: expected a positive learning rate, got {getattr(args, k)}")
+            raise ArgumentError(f"{k}: expected a positive learning rate, got {getattr(args, k)}")
     if not args.obs_noise >= 0 or not math.isfinite(args.obs_noise):
-        raise ValueError(f"obs_noise: expected a nonnegative standard deviation, got {args.obs_noise}")
+        raise ArgumentError(f"obs_noise: expected a nonnegative standard deviation, got {args.obs_noise}")
     if args.max_minutes is not None and not args.max_minutes > 0:
-        raise ValueError(f"max_minutes: expected a positive budget, got {args.max_minutes}")
+        raise ArgumentError(f"max_minutes: expected a positive budget, got {args.max_minutes}")
     if args.stop_after_steps is not None and args.stop_after_steps < 0:
-        raise ValueError(f"stop_after_steps: expected >= 0, got {args.stop_after_steps}")
+        raise ArgumentError(f"stop_after_steps: expected >= 0, got {args.stop_after_steps}")
+    if args.kernel_size < 3 or args.kernel_size % 2 == 0:
+        raise ArgumentError(
+            f"kernel_size: expected an odd integer >= 3 (a one-pixel move must fit), got {args.kernel_size}"
+        )
+    if not 0.0 < args.val_fraction < 1.0:
+        raise ArgumentError(f"val_fraction: expected a fraction in (0, 1), got {args.val_fraction}")
+    for k in ("feature_dim", "base_channels", "depth", "obs_dim", "hidden"):
+        if getattr(args, k) < 1:
+            raise ArgumentError(f"{k}: expected a positive integer, got {getattr(args, k)}")
+    for k in ("val_max_episodes", "train_max_episodes", "threads"):
+        if getattr(args, k) is not None and getattr(args, k) < 1:
+            raise ArgumentError(f"{k}: expected a positive integer or None, got {getattr(args, k)}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ArgumentError(f"out: {args.out} exists and is not a directory")
 
 
 # -- the run -------------------------------------------------------------------------------------------
 def main(args: Args) -> dict:
     """Train, checkpoint, write ``filter/`` and ``train_summary.json``; returns the summary."""
+    _check_args(args)
+    import torch
+    from torch import nn
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
-    _check_args(args)
+    from analysis.dataset import MoveDataset, load_walks, split_episodes
+    from tactile_bayes.histogram import HistogramFilter
+
     t_start = time.perf_counter()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     torch.use_deterministic_algorithms(True)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     if (out / CHECKPOINT_JSON).exists() and not args.resume:
-        raise FileExistsError(
+        raise OutputExistsError(
             f"{out} already holds a checkpoint: pass --resume to continue it, or choose another --out"
         )
 
@@ -426,11 +467,7 @@ def main(args: Args) -> dict:
         commands = state["commands"]
     # the command line when run as `python -m analysis.train_filter`; the Args when called from Python
     launched_as_script = sys.argv[0].endswith("train_filter.py")
-    commands.append(
-        [sys.executable, "-m", "analysis.train_filter", *sys.argv[1:]]
-        if launched_as_script
-        else _args_json(args)
-    )
+    commands.append(command_line() if launched_as_script else _args_json(args))
 
     def checkpoint() -> None:
         opt_tensors, opt_meta = _optimizer_tensors(opt)
@@ -462,6 +499,7 @@ def main(args: Args) -> dict:
             },
         )
 
+    out.mkdir(parents=True, exist_ok=True)  # only now: a run refused above leaves no empty --out behind
     writer = SummaryWriter(str(out / "tb"), purge_step=step if args.resume else None)
     bar = tqdm(
         total=total_steps,
@@ -591,6 +629,4 @@ def main(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    import tyro
-
-    main(tyro.cli(Args))
+    run(main, Args, prog="python -m analysis.train_filter")

@@ -13,20 +13,26 @@ needed here, so it is the cheapest one ("uniform"); filters are run on the recor
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 
 import numpy as np
 
-from envs.walks import run_walks
-from tactile_bayes.actions import MOVE_DELTAS
-
 MOVES_PER_ACTION = 5
-_DELTAS = np.array(MOVE_DELTAS, dtype=np.int64)
+
+
+@functools.cache
+def _deltas() -> np.ndarray:
+    # imported on first use: tactile_bayes.actions imports torch, and the scripts importing this module
+    # must answer --help without it
+    from tactile_bayes.actions import MOVE_DELTAS
+
+    return np.array(MOVE_DELTAS, dtype=np.int64)
 
 
 def on_table_actions(pixel: np.ndarray, image_size: int, margin: int = 0) -> np.ndarray:
     """Actions whose 5 one-pixel moves keep ``pixel`` inside ``[margin, image_size - 1 - margin]``."""
-    end = pixel[None, :] + MOVES_PER_ACTION * _DELTAS
+    end = pixel[None, :] + MOVES_PER_ACTION * _deltas()
     ok = ((end >= margin) & (end <= image_size - 1 - margin)).all(axis=1)
     return np.flatnonzero(ok)
 
@@ -72,6 +78,7 @@ def generate_walks(
         )
         return
     from envs.tabletop import TabletopCore
+    from envs.walks import run_walks
 
     if episodes < 0 or first_episode < 0:
         raise ValueError(f"episodes and first_episode must be >= 0, got {episodes}, {first_episode}")

@@ -28,6 +28,10 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+# Axial noise at or above the height of the shortest preset object (envs.scene.MIN_OBJECT_HEIGHT, 3 cm)
+# hides that object in noise: the image no longer says where anything is.
+MAX_SIGMA = 0.03
+
 
 @dataclass(frozen=True)
 class DepthNoise:
@@ -52,11 +56,32 @@ class DepthNoise:
                 raise ValueError(
                     f"DepthNoise.{name}: expected a probability in [0, 1], got {getattr(self, name)}"
                 )
+        # Settings that leave no information in the image: every pixel missing (the hole filling then
+        # paints the whole image with the table), every pixel an outlier, or noise taller than the objects.
+        for name in ("missing_prob", "outlier_prob"):
+            if getattr(self, name) >= 1:
+                raise ValueError(
+                    f"DepthNoise.{name}: {getattr(self, name)} would make every pixel "
+                    f"{'missing' if name == 'missing_prob' else 'an outlier'} and the image meaningless; "
+                    "expected a probability below 1"
+                )
+        if self.sigma >= MAX_SIGMA:
+            raise ValueError(
+                f"DepthNoise.sigma: {self.sigma} m of noise buries objects {MAX_SIGMA * 100:g} cm tall, so the "
+                f"image is meaningless; expected sigma < {MAX_SIGMA} m"
+            )
 
     def scaled(self, factor: float) -> DepthNoise:
         """The same sensor with its noise and error rates multiplied by ``factor`` (probabilities capped at 1)."""
         if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor >= 0):
             raise ValueError(f"depth_noise: expected a scale factor >= 0, got {factor!r}")
+        limit = self.max_scale()
+        if factor >= limit:
+            raise ValueError(
+                f"depth_noise: a scale factor of {factor:g} makes the depth image meaningless (sigma "
+                f"{self.sigma * factor:g} m, missing probability {min(1.0, self.missing_prob * factor):g}); "
+                f"expected a factor below {limit:g} for this sensor"
+            )
         return replace(
             self,
             sigma=self.sigma * factor,
@@ -64,6 +89,12 @@ class DepthNoise:
             edge_missing_prob=min(1.0, self.edge_missing_prob * factor),
             outlier_prob=min(1.0, self.outlier_prob * factor),
         )
+
+    def max_scale(self) -> float:
+        """The smallest :meth:`scaled` factor whose result is refused as meaningless (see ``__post_init__``)."""
+        bounds = [MAX_SIGMA / self.sigma if self.sigma > 0 else math.inf]
+        bounds += [1.0 / p for p in (self.missing_prob, self.outlier_prob) if p > 0]
+        return min(bounds)
 
     def corrupt(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """``(H, W)`` metric depth -> a raw sensor image ``(H, W)`` with NaN where the sensor has no reading."""

@@ -572,7 +572,7 @@ class DrawerCore(BatchedCore):
             + (np.arange(self.tau)[None, :] + 1) * self.sample_every
             - 1
         )
-        readings = out[:, sample_idx][..., qv_idx]  # (n, 5, tau, 2)
+        readings = out[:, sample_idx[:, :, None], np.asarray(qv_idx)]  # (n, 5, tau, 2)
         hq = base.state_qpos(base.hand_qpos)
         commanded_path = (world[:, :-1, None, :] + frac * seg).reshape(n_act, -1, 2)
         hand_xz = out[:, :, [hq, hq + 2]]
@@ -674,8 +674,8 @@ class DrawerCore(BatchedCore):
         with filter_threads():
             try:
                 if movers:
-                    for mv in range(MOVES_PER_ACTION):
-                        self.filter.step(obs_t[:, mv], act_t[:, mv])
+                    # the five readings are known together: one likelihood call for all of them
+                    self.filter.step_moves(obs_t, act_t)
             except DegenerateLikelihoodError as err:
                 filter_error = f"the filter's update was degenerate: {err}"
             if resetting:

@@ -29,6 +29,7 @@ from typing import Any
 import torch
 
 from tactile_bayes import Filter, HistogramFilter, ShiftTransition, UniformObservation
+from tactile_bayes.base import torch_threads
 
 FilterFactory = Callable[..., Filter]
 # torch intra-op threads while the environments run their filter (None: leave torch's setting). A
@@ -160,16 +161,8 @@ def filter_threads() -> Iterator[None]:
     """Run the enclosed filter calls without autograd (an environment's belief is data, and a learned
     filter would otherwise build a graph over the whole episode) and with :data:`FILTER_THREADS` torch
     threads, then restore the settings."""
-    with torch.no_grad():
-        if FILTER_THREADS is None or torch.get_num_threads() == FILTER_THREADS:
-            yield
-            return
-        before = torch.get_num_threads()
-        torch.set_num_threads(FILTER_THREADS)
-        try:
-            yield
-        finally:
-            torch.set_num_threads(before)
+    with torch.no_grad(), torch_threads(FILTER_THREADS):
+        yield
 
 
 # --------------------------------------------------------------------------------------------------

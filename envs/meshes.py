@@ -25,8 +25,11 @@ Decomposition is slow (seconds per mesh), so the parts are shipped in ``envs/ass
 and loading never runs CoACD. ``python -m envs.meshes --rebuild`` regenerates them. Each file records
 ``GENERATOR_VERSION`` and a hash of the generated mesh, so a stale asset is detected at load time.
 
-User meshes go through :func:`user_mesh_asset`, which decomposes them once and caches the result
-under ``$TACTILE_BAYES_CACHE`` (default ``~/.cache/tactile_bayes``) keyed by a content hash.
+User meshes go through :func:`user_mesh_asset`, which decomposes them once (with a progress line on
+stderr: it takes seconds to a minute) and caches the result in ``<cache>/meshes/user_<hash>.npz``, where
+``<cache>`` is ``$TACTILE_BAYES_CACHE`` (default ``~/.cache/tactile_bayes``) and the hash covers the mesh
+and the decomposition settings. Deleting cache files is always safe (they are rebuilt on next use);
+``python -m envs.meshes --clear-cache`` deletes them all.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ import numpy as np
 import trimesh
 
 from tactile_bayes._io import atomic_write
+from tactile_bayes.cli import UserError
 
 # Bump whenever a generator, the prism builder or the default decomposition settings change: the
 # shipped assets then fail to load until ``python -m envs.meshes --rebuild`` is run.
@@ -843,10 +847,77 @@ def rebuild(
 # User meshes
 
 
+CACHE_ENV = "TACTILE_BAYES_CACHE"
+
+
+class CacheDirError(OSError, UserError):
+    """The cache directory for user mesh decompositions cannot be created or written."""
+
+
 def cache_dir() -> Path:
     """``$TACTILE_BAYES_CACHE`` if set, else ``~/.cache/tactile_bayes``; user decompositions go here."""
-    env = os.environ.get("TACTILE_BAYES_CACHE")
+    env = os.environ.get(CACHE_ENV)
     return Path(env).expanduser() if env else Path.home() / ".cache" / "tactile_bayes"
+
+
+def _writable_cache(folder: Path, from_argument: bool) -> None:
+    """Fail before a decomposition of a minute, not after it, when its result could not be kept."""
+    how = (
+        "pass another cache= directory"
+        if from_argument
+        else f"set the environment variable {CACHE_ENV} to a writable directory"
+    )
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise CacheDirError(
+            f"cannot write the mesh decomposition cache {folder} ({err.strerror or err}); {how}"
+        ) from err
+
+
+def clear_cache(cache: str | os.PathLike | None = None) -> list[Path]:
+    """Delete every cached user mesh decomposition under ``cache`` (default :func:`cache_dir`); returns them."""
+    folder = (Path(cache) if cache is not None else cache_dir()) / "meshes"
+    removed = sorted(folder.glob("user_*.npz")) if folder.is_dir() else []
+    for p in removed:
+        p.unlink()
+    return removed
+
+
+class _Progress:
+    """A tqdm line with the elapsed time while CoACD runs (one call with no progress of its own)."""
+
+    def __init__(self, desc: str, enabled: bool):
+        self.desc, self.enabled = desc, enabled
+
+    def __enter__(self):
+        if not self.enabled:
+            return self
+        import threading
+
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=1, desc=self.desc, bar_format="{desc}: {elapsed}", file=sys.stderr)
+        self.stop = threading.Event()
+
+        def tick():
+            while not self.stop.wait(1.0):
+                self.bar.refresh()
+
+        self.thread = threading.Thread(target=tick, daemon=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.stop.set()
+            self.thread.join()
+            self.bar.update(1)
+            self.bar.close()
+        return False
 
 
 def user_mesh_asset(
@@ -857,13 +928,19 @@ def user_mesh_asset(
     max_parts: int = DEFAULT_MAX_PARTS,
     seed: int = 0,
     cache: str | os.PathLike | None = None,
+    progress: bool = True,
 ) -> MeshAsset:
     """A user's mesh (file path or trimesh.Trimesh, in metres) as a decomposed MeshAsset.
 
     The mesh is moved into the asset frame (footprint box centred on the origin, lowest point at
-    z = 0). Its decomposition is cached under ``cache`` (default :func:`cache_dir`) in a file named
-    by the SHA-256 of the normalised mesh and the decomposition settings, so a mesh is decomposed
-    once per machine.
+    z = 0). Its decomposition is cached under ``cache`` (default :func:`cache_dir`, i.e.
+    ``$TACTILE_BAYES_CACHE``) as ``meshes/user_<hash>.npz``, the hash of the normalised mesh and the
+    decomposition settings, so a mesh is decomposed once per machine; :func:`clear_cache` empties it.
+    ``progress`` shows a line with the elapsed time on stderr while a decomposition runs.
+
+    Raises:
+        FileNotFoundError: no file at ``source`` (the message lists the shipped mesh names).
+        CacheDirError: the cache directory cannot be written (before any decomposition is started).
     """
     if isinstance(source, trimesh.Trimesh):
         raw = source
@@ -871,7 +948,10 @@ def user_mesh_asset(
     elif isinstance(source, (str, os.PathLike)):
         p = Path(source)
         if not p.is_file():
-            raise FileNotFoundError(f"user mesh: no file at {p}")
+            raise FileNotFoundError(
+                f"user mesh: no file at {p}, and {str(source)!r} is not a shipped mesh; shipped meshes: "
+                f"{', '.join(MESH_NAMES)}"
+            )
         try:
             raw = trimesh.load(p, force="mesh")
         except Exception as err:  # trimesh raises many types for unreadable files
@@ -897,7 +977,9 @@ def user_mesh_asset(
             return MeshAsset(name=label, mesh=asset.mesh, parts=asset.parts)
         except ValueError:
             pass  # a damaged cache entry is rebuilt below
-    parts = decompose(mesh, threshold=threshold, max_parts=max_parts, seed=seed)
+    _writable_cache(path.parent, cache is not None)
+    with _Progress(f"decomposing mesh {label!r} into convex parts (once; cached in {path.parent})", progress):
+        parts = decompose(mesh, threshold=threshold, max_parts=max_parts, seed=seed)
     _save_npz(path, _pack(label, mesh, parts, settings))
     return MeshAsset(name=label, mesh=mesh, parts=parts)
 
@@ -1050,10 +1132,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--check", action="store_true", help="check the shipped assets against the generators"
     )
     parser.add_argument("--out", default=str(ASSET_DIR), help="output folder for --rebuild")
+    parser.add_argument(
+        "--clear-cache",
+        action="store_true",
+        help=f"delete the cached decompositions of user meshes (under ${CACHE_ENV}, default ~/.cache/tactile_bayes)",
+    )
     args = parser.parse_args(argv)
-    if not (args.rebuild or args.check):
+    if not (args.rebuild or args.check or args.clear_cache):
         parser.print_help()
         return 2
+    if args.clear_cache:
+        removed = clear_cache()
+        print(f"removed {len(removed)} cached decomposition(s) from {cache_dir() / 'meshes'}")
     if args.rebuild:
         rebuild(args.only, out_dir=args.out)
     if args.check:

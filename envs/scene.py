@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -283,6 +284,24 @@ class Scene:
                     f"Scene.objects[{i}] ({_label(obj)}) at ({x:.3f}, {y:.3f}) with footprint radius {r:.3f} m "
                     f"is off the table: the table top spans |x|, |y| <= {TABLE_HALF_SIZE} m"
                 )
+        half_view = VIEW_SIZE / 2
+        unseen = [
+            i
+            for i, obj in enumerate(objects)
+            if abs(obj.position[0]) - obj.footprint_radius >= half_view
+            or abs(obj.position[1]) - obj.footprint_radius >= half_view
+        ]
+        if len(unseen) == len(objects):
+            raise ValueError(
+                f"Scene: every object lies outside the camera's view (|x|, |y| < {half_view} m around the "
+                "origin), so the depth image would be blank; move at least one object into the view"
+            )
+        if unseen:
+            warnings.warn(
+                f"Scene.objects{unseen} lie outside the camera's view (|x|, |y| < {half_view} m): they are "
+                "invisible in the depth image and out of the gripper's reach",
+                stacklevel=3,
+            )
         object.__setattr__(self, "objects", objects)
 
     @property

@@ -185,6 +185,26 @@ class BatchedCore:
         """``(B, H, W)`` float32 beliefs after the last reset or step."""
         return self._beliefs
 
+    def batch_observation(self) -> dict[str, np.ndarray]:
+        """Every row's :meth:`observation` stacked on a leading batch axis (same keys, order and values),
+        built as whole arrays instead of one dict per row."""
+        beliefs = np.array(self._beliefs, dtype=np.float32)
+        for i, r in enumerate(self.rows):
+            if r.frozen_belief is not None:
+                beliefs[i] = r.frozen_belief
+        obs = {
+            "depth": np.stack([r.depth for r in self.rows]),
+            "belief": beliefs,
+            "tactile": np.stack([r.tactile for r in self.rows]),
+        }
+        if self.task == "navigation":
+            b, n = self.num_envs, self.image_size
+            goal = np.zeros((b, n, n), np.float32)
+            g = np.stack([r.goal for r in self.rows])
+            goal[np.arange(b), g[:, 0], g[:, 1]] = 1.0
+            obs["goal"] = goal
+        return obs
+
     def episode_record(self, i: int) -> dict[str, np.ndarray]:
         """Row ``i``'s per-move data (see :meth:`CoreEnv.episode_record`)."""
         if not self.record:
@@ -372,7 +392,18 @@ class TabletopCore(BatchedCore):
             )
         row.pixel = start.astype(np.int64)
         row.state = sim.get_state(m, d, lay)
-        row.goal = place_rng.integers(0, n, size=2).astype(np.int64) if self.task == "navigation" else None
+        row.goal = None
+        if self.task == "navigation":
+            # Uniform over the goals the hand can reach without transition noise: pixels within L1 <=
+            # NAVIGATION_EPSILON of a cell start + 5k inside the image. A uniform pixel would be 2 off that
+            # lattice in both row and column 4 times in 25, out of reach of any policy.
+            axis = np.arange(n)
+            d_row, d_col = (
+                np.abs(axis[:, None] - axis[None, int(s) % MOVES_PER_ACTION :: MOVES_PER_ACTION]).min(axis=1)
+                for s in start
+            )
+            reachable = np.flatnonzero(d_row[:, None] + d_col[None, :] <= NAVIGATION_EPSILON)
+            row.goal = np.array(divmod(int(place_rng.choice(reachable)), n), dtype=np.int64)
         row.steps = 0
         row.done = False
         row.left = False
@@ -457,18 +488,21 @@ class TabletopCore(BatchedCore):
                 + (np.arange(self.tau)[None, :] + 1) * self.sample_every
                 - 1
             )
-            readings = out[:, sample_idx][..., qv_idx]  # (n, 5, tau, 2)
+            # one fancy index straight to (n, 5, tau, 2), not through a (n, 5, tau, nstate) copy
+            readings = out[:, sample_idx[:, :, None], np.asarray(qv_idx)]
             hq = lay.state_qpos(lay.hand_qpos)
             commanded_path = (world[:, :-1, None, :] + frac * seg).reshape(n_act, -1, 2)  # (n, 5k, 2)
             err = np.linalg.norm(out[:, :, hq : hq + 2] - commanded_path, axis=-1)  # every physics step
             err_px = np.where(np.isfinite(err), err, np.inf).max(axis=1) / self.pitch
             expected_t = states0[:, :1] + np.arange(1, MOVES_PER_ACTION * k + 1)[None] * sim.TIMESTEP
+            finite = np.isfinite(out).all(axis=(1, 2))
+            time_jump = np.abs(out[:, :, 0] - expected_t).max(axis=1)
             for j, i in enumerate(active):
                 row = self.rows[i]
                 msg = None
-                if not np.isfinite(out[j]).all():
+                if not finite[j]:
                     msg = "MuJoCo state became non-finite (NaN/inf)"
-                elif np.abs(out[j, :, 0] - expected_t[j]).max() > 0.5 * sim.TIMESTEP:
+                elif time_jump[j] > 0.5 * sim.TIMESTEP:
                     msg = "MuJoCo reset the simulation after an instability warning (bad qpos/qvel/qacc)"
                 elif err_px[j] > sim.MAX_TRACKING_ERROR_PX:
                     msg = f"the hand left its commanded path by {err_px[j]:.2f} px (limit {sim.MAX_TRACKING_ERROR_PX})"
@@ -490,8 +524,8 @@ class TabletopCore(BatchedCore):
         act_t = torch.from_numpy(commanded).to(self.filter_device)
         with filter_threads():
             try:
-                for mv in range(MOVES_PER_ACTION):
-                    self.filter.step(obs_t[:, mv], act_t[:, mv])
+                # the five readings are known together: one likelihood call for all of them
+                self.filter.step_moves(obs_t, act_t)
             except DegenerateLikelihoodError as err:
                 filter_error = f"the filter's update was degenerate: {err}"
             if resetting:

@@ -110,14 +110,12 @@ class TabletopVectorEnv(VectorEnv):
         return out
 
     def _batch_obs(self) -> dict[str, np.ndarray]:
-        beliefs = self._core.beliefs()
-        obs = [self._core.observation(i, beliefs[i]) for i in range(self.num_envs)]
+        obs = self._core.batch_observation()
         for i in range(self.num_envs):
             if self._final_obs[i] is not None:  # DISABLED mode: finished rows repeat their last observation
-                obs[i] = self._final_obs[i]
-            elif self._core.rows[i].frozen_belief is not None:
-                obs[i] = self._core.observation(i)
-        return {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+                for k, v in self._final_obs[i].items():
+                    obs[k][i] = v
+        return obs
 
     def _infos(self, per_row: list[dict]) -> dict:
         infos: dict = {}

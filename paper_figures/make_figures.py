@@ -18,8 +18,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
-import tyro
+
+from tactile_bayes.cli import require, run
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -53,6 +53,8 @@ class Args:
 
 
 def belief_sequence(args: Args) -> Path:
+    import torch
+
     import tactile_bayes as tb
     from analysis.filter_eval import load_filter
     from analysis.walks import generate_walks
@@ -215,6 +217,8 @@ def training_curves(args: Args) -> Path | None:
 
 
 def main(args: Args) -> None:
+    require(args.scene in SCENES, f"--scene: unknown scene {args.scene!r}; expected one of {list(SCENES)}")
+    require(not args.out.exists() or args.out.is_dir(), f"--out: {args.out} exists and is not a directory")
     args.out.mkdir(parents=True, exist_ok=True)
     res = _load_results(args)
     made = [belief_sequence(args)]
@@ -227,4 +231,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    run(main, Args, prog="python -m paper_figures.make_figures")

@@ -6,56 +6,57 @@ image-conditioned observation and transition models, and classical comparators (
 unscented Kalman) that share its interface (:class:`tactile_bayes.base.Filter`).
 """
 
-from . import actions, metrics, plotting
-from .actions import EAST, NORTH, SOUTH, WEST
-from .base import DegenerateLikelihoodError, Filter, ObservationModel
-from .histogram import HistogramFilter
-from .observation import GaussianHeightObservation, GivenLikelihood, TemperedObservation, UniformObservation
-from .pretrained import (
-    PretrainedError,
-    available_pretrained,
-    from_pretrained,
-    load_pretrained,
-    save_pretrained,
-)
-from .transitions import ConvTransition, KernelTransition, ShiftTransition
+from __future__ import annotations
 
-__all__ = [
-    "actions",
-    "metrics",
-    "plotting",
-    "NORTH",
-    "SOUTH",
-    "EAST",
-    "WEST",
-    "Filter",
-    "ObservationModel",
-    "DegenerateLikelihoodError",
-    "HistogramFilter",
-    "ShiftTransition",
-    "ConvTransition",
-    "KernelTransition",
-    "GaussianHeightObservation",
-    "GivenLikelihood",
-    "UniformObservation",
-    "TemperedObservation",
-    "PretrainedError",
-    "available_pretrained",
-    "from_pretrained",
-    "load_pretrained",
-    "save_pretrained",
-]
+import importlib
+
 __version__ = "0.1.0"
 
+# Every public name is loaded on first use (PEP 562): `import tactile_bayes` and its light modules
+# (tactile_bayes.cli) must not pull in torch, or a script's `--help` waits seconds for it.
+_LAZY = {
+    "actions": ("actions", None),
+    "metrics": ("metrics", None),
+    "plotting": ("plotting", None),
+    "NORTH": ("actions", "NORTH"),
+    "SOUTH": ("actions", "SOUTH"),
+    "EAST": ("actions", "EAST"),
+    "WEST": ("actions", "WEST"),
+    "Filter": ("base", "Filter"),
+    "ObservationModel": ("base", "ObservationModel"),
+    "DegenerateLikelihoodError": ("base", "DegenerateLikelihoodError"),
+    "HistogramFilter": ("histogram", "HistogramFilter"),
+    "ShiftTransition": ("transitions", "ShiftTransition"),
+    "ConvTransition": ("transitions", "ConvTransition"),
+    "KernelTransition": ("transitions", "KernelTransition"),
+    "GaussianHeightObservation": ("observation", "GaussianHeightObservation"),
+    "GivenLikelihood": ("observation", "GivenLikelihood"),
+    "UniformObservation": ("observation", "UniformObservation"),
+    "TemperedObservation": ("observation", "TemperedObservation"),
+    "PretrainedError": ("pretrained", "PretrainedError"),
+    "available_pretrained": ("pretrained", "available_pretrained"),
+    "from_pretrained": ("pretrained", "from_pretrained"),
+    "load_pretrained": ("pretrained", "load_pretrained"),
+    "save_pretrained": ("pretrained", "save_pretrained"),
+    "register_model": ("pretrained", "register_model"),
+    "ParticleFilter": ("particle", "ParticleFilter"),
+    "KalmanFilter": ("kalman", "KalmanFilter"),
+    "UnscentedKalmanFilter": ("kalman", "UnscentedKalmanFilter"),
+}
 
-def __getattr__(name):
-    # The comparators import filterpy; load them on first use so `import tactile_bayes` stays light.
-    if name == "ParticleFilter":
-        from .particle import ParticleFilter
+__all__ = [n for n in _LAZY if n not in ("ParticleFilter", "KalmanFilter", "UnscentedKalmanFilter")]
 
-        return ParticleFilter
-    if name in ("KalmanFilter", "UnscentedKalmanFilter"):
-        from . import kalman
 
-        return getattr(kalman, name)
-    raise AttributeError(f"module 'tactile_bayes' has no attribute {name!r}")
+def __getattr__(name: str):
+    try:
+        module, attr = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'tactile_bayes' has no attribute {name!r}") from None
+    mod = importlib.import_module(f".{module}", __name__)
+    value = mod if attr is None else getattr(mod, attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -6,6 +6,9 @@ Every public entry point validates here, before anything reaches torch kernels, 
 
 from __future__ import annotations
 
+import math
+import numbers
+
 import torch
 
 from .actions import NUM_MOVES
@@ -87,3 +90,24 @@ def check_log_likelihood(loglik: torch.Tensor, shape: tuple[int, int, int]) -> t
             f"log-likelihood: +inf at (filter, row, col) = {tuple(idx)}; expected finite or -inf"
         )
     return loglik
+
+
+ON_DEGENERATE = ("raise", "reset")
+
+
+def check_on_degenerate(value, name: str = "on_degenerate") -> str:
+    """``"raise"`` or ``"reset"`` (what a histogram filter does when an update rules out every cell)."""
+    if not isinstance(value, str) or value not in ON_DEGENERATE:
+        raise ValueError(f"{name}: expected 'raise' or 'reset', got {value!r}")
+    return value
+
+
+def check_likelihood_scale(value, name: str = "likelihood_scale") -> float:
+    """The likelihood temperature ``beta``: a positive finite number (a bool or a string is refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        if not (isinstance(value, torch.Tensor) and value.numel() == 1 and torch.is_floating_point(value)):
+            raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+    v = float(value)
+    if not (0.0 < v < math.inf):
+        raise ValueError(f"{name}: expected a positive finite number, got {v}")
+    return v

@@ -13,7 +13,8 @@ work (a U-Net over the depth image) is never repeated per step.
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any, Protocol, runtime_checkable
 
 import torch
@@ -55,6 +56,7 @@ class Filter(abc.ABC):
     observation_model: Callable
     image: torch.Tensor | None = None
     image_encoding: Any = None
+    _given_loglik: torch.Tensor | None = None
 
     # -- to implement ---------------------------------------------------------------------------
     @abc.abstractmethod
@@ -79,6 +81,34 @@ class Filter(abc.ABC):
         """``bel_t = eta * f_O(o_t, a_t, I) * f_T(bel_{t-1}, a_t)``: :meth:`predict` then :meth:`update`."""
         self.predict(action)
         return self.update(observation, action)
+
+    def step_moves(self, observations: Any, actions) -> Filter:
+        """``M`` successive :meth:`step` calls: ``observations`` ``(B, M, ...)``, ``actions`` ``(B, M)``.
+
+        An observation model with ``log_likelihood(observations (B, M, ...), actions (B, M), encoding)
+        -> (B, M, H, W)`` (the learned models) is called once for all ``B M`` readings, unless it sets
+        ``batch_moves = False``; each move's map
+        then goes through the filter's own :meth:`update`, validated as a model's output is."""
+        self._require_reset()
+        if not isinstance(actions, torch.Tensor) or actions.dim() != 2 or actions.shape[0] != self.batch_size:
+            raise ValueError(
+                f"actions: expected a (B, M) integer tensor with B={self.batch_size}, one move per column, got "
+                f"{tuple(actions.shape) if isinstance(actions, torch.Tensor) else type(actions).__name__}"
+            )
+        m = actions.shape[1]
+        batched = getattr(self.observation_model, "log_likelihood", None)
+        logliks = None
+        if callable(batched) and m > 1 and getattr(self.observation_model, "batch_moves", True):
+            for k in range(m):
+                self._check_action(actions[:, k])
+            logliks = batched(observations, actions, self.image_encoding)
+        try:
+            for k in range(m):
+                self._given_loglik = None if logliks is None else logliks[:, k]
+                self.step(observations[:, k], actions[:, k])
+        finally:
+            self._given_loglik = None
+        return self
 
     @property
     def batch_size(self) -> int:
@@ -124,9 +154,13 @@ class Filter(abc.ABC):
         return check_action(action, self.batch_size, device=self.image.device)
 
     def _log_likelihood(self, observation: Any, action: torch.Tensor) -> torch.Tensor:
-        """Evaluate the observation model and validate its output, ``(B, H, W)``."""
+        """Evaluate the observation model (or take the map :meth:`step_moves` computed for this move) and
+        validate it, ``(B, H, W)``."""
         action = self._check_action(action)
-        loglik = self.observation_model(observation, action, self.image_encoding)
+        given = getattr(self, "_given_loglik", None)
+        loglik = (
+            given if given is not None else self.observation_model(observation, action, self.image_encoding)
+        )
         return check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
 
 
@@ -179,3 +213,24 @@ def check_prior(prior, image: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"prior: filter(s) {(mass <= 0).nonzero().flatten().tolist()} have zero total mass")
     p = p.to(image.dtype) / mass.to(image.dtype)[:, None, None]
     return p.log()
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None = 1) -> Iterator[None]:
+    """Run the enclosed code with ``n`` torch intra-op threads and restore the caller's setting after it
+    (``None``: leave it). The environments and the demo step their filters inside ``torch_threads(1)``.
+
+    Why 1: a filter step is a few dozen ops on ``(B, 64, 64)`` tensors, microseconds each; with two threads
+    on a busy 2-core machine each op waits for the pool (measured: the demo's updates ran at 18-20/s with
+    torch's default of two threads, 292/s with one) and the spinning pool takes the cores the MuJoCo
+    rollout threads need. Only ``torch.set_num_threads`` is touched, never the environment variables.
+    """
+    if n is None or torch.get_num_threads() == n:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -19,6 +19,7 @@ import tyro
 
 from . import HistogramFilter, ShiftTransition, metrics
 from .actions import MOVE_DELTAS
+from .base import torch_threads
 from .observation import GaussianHeightObservation
 
 
@@ -38,6 +39,9 @@ class Args:
     """where to write the belief-sequence figure"""
     frames: int = 8
     """how many beliefs the figure shows"""
+    threads: int | None = 1
+    """torch intra-op threads while the filter runs, restored afterwards (None: torch's setting); one is
+    fastest for these small tensors (see tactile_bayes.base.torch_threads)"""
 
 
 def synthetic_scene(size: int, rng: np.random.Generator) -> np.ndarray:
@@ -72,7 +76,7 @@ def run(args: Args) -> dict:
 
     snapshot(0)
     start = time.perf_counter()
-    with torch.inference_mode():
+    with torch.inference_mode(), torch_threads(args.threads):
         for t in range(1, args.steps + 1):
             action = int(rng.integers(0, 4))
             for _ in range(5):

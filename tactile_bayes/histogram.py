@@ -14,9 +14,12 @@ from typing import Any, Literal
 
 import torch
 
-from ._checks import check_image
+from ._checks import as_tensor, check_image, check_log_likelihood
 from .base import DegenerateLikelihoodError, Filter, check_prior, encode_for, normalise_log
 from .transitions import KernelTransition
+
+# Below this, exp underflows float32's normal range (exp(-87.3) = 1.18e-38); see base.exp_flush.
+_EXP_FLOOR = -87.0
 
 
 class HistogramFilter(Filter):
@@ -55,16 +58,27 @@ class HistogramFilter(Filter):
                 f"observation_model: expected a callable (observation, action, image) -> (B,H,W), "
                 f"got {type(observation_model).__name__}"
             )
-        likelihood_scale = float(likelihood_scale)
-        if not (0.0 < likelihood_scale < math.inf):
-            raise ValueError(f"likelihood_scale: expected a positive finite number, got {likelihood_scale}")
+        self.likelihood_scale = likelihood_scale
         self.transition = transition
         self.observation_model = observation_model
         self.on_degenerate = on_degenerate
-        self.likelihood_scale = likelihood_scale
         self._log_belief: torch.Tensor | None = None
         self._log_prior: torch.Tensor | None = None
         self.last_degenerate: torch.Tensor | None = None
+
+    @property
+    def likelihood_scale(self) -> float:
+        return self._likelihood_scale
+
+    @likelihood_scale.setter
+    def likelihood_scale(self, value: float) -> None:
+        try:
+            value = float(value)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"likelihood_scale: expected a positive finite number, got {value!r}") from err
+        if not (0.0 < value < math.inf):
+            raise ValueError(f"likelihood_scale: expected a positive finite number, got {value}")
+        self._likelihood_scale = value
 
     @property
     def num_actions(self) -> int:
@@ -126,25 +140,185 @@ class HistogramFilter(Filter):
     def predict(self, action) -> HistogramFilter:
         """``log bel' = log f_T(bel, a)``."""
         action = self._check_action(action)
-        predicted = self.transition(self._log_belief, action)
         # A motion model is a stochastic matrix: renormalising only removes float rounding drift.
-        self._log_belief, _ = normalise_log(predicted)
+        predicted = self._predict(self._log_belief, action)
+        self._log_belief = self._normalised(predicted, predicted, None)
         return self
 
     def update(self, observation: Any, action) -> HistogramFilter:
         """``log bel = beta log f_O(o, a, I) + log bel' - logsumexp(beta log f_O + log bel')``."""
-        loglik = self._log_likelihood(observation, action).to(self._log_belief.dtype)
-        if self.likelihood_scale != 1.0:
-            loglik = loglik * self.likelihood_scale
-        posterior, log_z = normalise_log(loglik + self._log_belief)
-        bad = ~torch.isfinite(log_z)
-        self.last_degenerate = bad
-        if bad.any():
-            if self.on_degenerate == "raise":
-                raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
-            posterior = torch.where(bad[:, None, None], self._log_prior, posterior)
-        self._log_belief = posterior
+        action = self._check_action(action)
+        loglik = self._likelihood(observation, action)
+        self._log_belief = self._posterior(self._log_belief, loglik, action)
         return self
+
+    def step(self, observation: Any, action) -> HistogramFilter:
+        """:meth:`predict` then :meth:`update`, fused: the prediction is not renormalised on its own (the
+        update's normalisation is invariant to it), so a step is one shift and one normalisation."""
+        action = self._check_action(action)
+        loglik = self._likelihood(observation, action)
+        self._log_belief = self._posterior(self._predict(self._log_belief, action), loglik, action)
+        return self
+
+    def step_moves(self, observations: Any, actions) -> HistogramFilter:
+        """``M`` successive :meth:`step` calls, one per move, with the likelihoods of all ``M`` moves in
+        one observation-model call where the model offers it.
+
+        Args:
+            observations: ``(B, M, ...)``, move ``m``'s observation at ``[:, m]``.
+            actions: ``(B, M)`` integer moves.
+
+        A model with ``log_likelihood(observations (B, M, ...), actions (B, M), encoding) -> (B, M, H, W)``
+        (the learned models, :class:`~tactile_bayes.TemperedObservation` over one) is called once for the
+        ``B M`` readings, unless it sets ``batch_moves = False`` (the U-Net model, whose decoder is faster
+        one move at a time); any other model once per move. The beliefs equal ``M`` calls of :meth:`step`
+        up to float rounding; :attr:`last_degenerate` is the last move's, as after those calls.
+        """
+        self._require_reset()
+        acts = self._check_moves(actions)
+        m = acts.shape[1]
+        batched = getattr(self.observation_model, "log_likelihood", None)
+        logliks = None
+        if callable(batched) and m > 1 and getattr(self.observation_model, "batch_moves", True):
+            logliks = batched(observations, acts, self.image_encoding)
+            self._check_loglik_shape(logliks, (self.batch_size, m, *self.grid_shape))
+        else:
+            logliks = [self._likelihood(observations[:, k], acts[:, k]) for k in range(m)]
+        start = self._log_belief
+        if logliks[0].dtype == start.dtype and self._fast_moves(start, logliks, acts):
+            return self
+        # a non-finite normaliser somewhere (or a dtype to convert): replay move by move with every check,
+        # which raises or resets exactly as M calls of step() do
+        lb = start
+        for k in range(m):
+            a = acts[:, k]
+            try:
+                lb = self._posterior(
+                    self._predict(lb, a), logliks[k] if isinstance(logliks, list) else logliks[:, k], a
+                )
+            finally:
+                self._log_belief = lb
+        return self
+
+    def _fast_moves(self, start: torch.Tensor, logliks, acts: torch.Tensor) -> bool:
+        """The ``M`` moves with one finiteness test for all of them at the end: True (and the belief
+        updated) when every normaliser was finite, else False with the belief left at ``start``."""
+        b, h, w = start.shape
+        m = acts.shape[1]
+        maps = None
+        if isinstance(self.transition, KernelTransition):
+            maps = self.transition.move_maps(acts, h, w, start.device, start.dtype)
+        beta = self.likelihood_scale
+        lb, norms = start, []
+        for k in range(m):
+            a = acts[:, k]
+            pred = self.transition.predict_log(lb, a, maps[k]) if maps is not None else self._predict(lb, a)
+            loglik = logliks[k] if isinstance(logliks, list) else logliks[:, k]
+            joint = (pred + loglik if beta == 1.0 else pred.add(loglik, alpha=beta)).reshape(b, -1)
+            peak = joint.amax(dim=1, keepdim=True)
+            shifted = joint - peak
+            log_z = shifted.clamp(min=_EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
+            norms.append(log_z + peak)
+            lb = (shifted - log_z).view(b, h, w)
+        if not math.isfinite(float(torch.cat(norms).detach().sum())):
+            return False
+        self._log_belief = lb
+        self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=start.device)
+        return True
+
+    # -- the fused mathematics (inputs validated by the public methods above) --------------------------
+    def _check_moves(self, actions) -> torch.Tensor:
+        a = as_tensor(actions, "actions", device=self.image.device)
+        if a.dtype == torch.bool or torch.is_floating_point(a) or torch.is_complex(a):
+            raise TypeError(
+                f"actions: expected an integer (Long) tensor of shape (B, M), got dtype {a.dtype}"
+            )
+        if a.dim() != 2 or a.shape[0] != self.batch_size:
+            raise ValueError(f"actions: expected shape (B, M) with B={self.batch_size}, got {tuple(a.shape)}")
+        if a.numel() and (a.min() < 0 or a.max() >= self.num_actions):
+            raise ValueError(
+                f"actions: expected values in 0..{self.num_actions - 1} (NORTH, SOUTH, EAST, WEST), "
+                f"got {a.flatten().tolist()[:16]}"
+            )
+        return a.long()
+
+    def _predict(self, log_belief: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        fast = getattr(self.transition, "predict_log", None)
+        if isinstance(self.transition, KernelTransition) and callable(fast):
+            return fast(log_belief, action)
+        predicted = self.transition(log_belief, action)
+        if not isinstance(predicted, torch.Tensor) or tuple(predicted.shape) != tuple(log_belief.shape):
+            got = tuple(predicted.shape) if isinstance(predicted, torch.Tensor) else type(predicted).__name__
+            raise ValueError(
+                f"transition {type(self.transition).__name__}: expected a predicted log-belief of shape "
+                f"{tuple(log_belief.shape)} (B, H, W) like its input, got {got}"
+            )
+        if not torch.is_floating_point(predicted):
+            raise TypeError(f"transition: expected a floating-point log-belief, got dtype {predicted.dtype}")
+        return predicted.to(log_belief.dtype)
+
+    def _likelihood(self, observation: Any, action: torch.Tensor) -> torch.Tensor:
+        loglik = self.observation_model(observation, action, self.image_encoding)
+        self._check_loglik_shape(loglik, (self.batch_size, *self.grid_shape))
+        return loglik
+
+    @staticmethod
+    def _check_loglik_shape(loglik, shape: tuple) -> None:
+        if not isinstance(loglik, torch.Tensor):
+            raise TypeError(f"observation model must return a torch.Tensor, got {type(loglik).__name__}")
+        if not torch.is_floating_point(loglik):
+            raise TypeError(f"log-likelihood: expected a floating-point tensor, got dtype {loglik.dtype}")
+        if tuple(loglik.shape) != shape:
+            raise ValueError(f"log-likelihood: expected shape {shape}, got {tuple(loglik.shape)}")
+
+    def _posterior(self, predicted: torch.Tensor, loglik: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``beta loglik + predicted``, normalised. NaN or +inf from either model and a degenerate update
+        all make the ``(B,)`` normaliser non-finite, so one test of it stands for every per-cell check."""
+        if loglik.dtype != predicted.dtype:
+            loglik = loglik.to(predicted.dtype)
+        beta = self.likelihood_scale
+        joint = predicted + loglik if beta == 1.0 else predicted.add(loglik, alpha=beta)
+        return self._normalised(joint, predicted, loglik)
+
+    def _normalised(self, log_p: torch.Tensor, predicted: torch.Tensor, loglik) -> torch.Tensor:
+        b = log_p.shape[0]
+        flat = log_p.reshape(b, -1)
+        peak = flat.amax(dim=1, keepdim=True)
+        shifted = flat - peak
+        # every shifted value is <= 0 with a 0 among them, so the sum cannot overflow; the clamp keeps exp
+        # off its slow path for -inf and sub-normal results (it adds < 1e-34 to a sum >= 1)
+        log_z = shifted.clamp(min=_EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
+        out = (shifted - log_z).view_as(log_p)
+        log_norm = log_z + peak
+        # one reduction to a Python float finds any non-finite row (NaN or inf propagates through the sum);
+        # the per-row mask is only built when there is one
+        if math.isfinite(float(log_norm.detach().sum())):
+            self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_p.device)
+            return out
+        bad = ~torch.isfinite(log_norm.view(b))
+        self.last_degenerate = bad
+        return self._handle_bad(out, bad, predicted, loglik)
+
+    def _handle_bad(
+        self, out: torch.Tensor, bad: torch.Tensor, predicted: torch.Tensor, loglik
+    ) -> torch.Tensor:
+        """A non-finite normaliser: name the input that was invalid, else handle a degenerate update."""
+        invalid = torch.isnan(predicted) | (predicted == math.inf)
+        if invalid.any():
+            raise ValueError(
+                f"transition {type(self.transition).__name__}: returned NaN or +inf at (filter, row, col) = "
+                f"{tuple(invalid.nonzero()[0].tolist())}; expected a log-belief of finite values or -inf"
+            )
+        rows = bad.nonzero().flatten().tolist()
+        if loglik is None:
+            raise ValueError(
+                f"transition {type(self.transition).__name__}: the predicted belief of filter(s) {rows} has "
+                "zero total probability; a motion model must conserve probability mass"
+            )
+        check_log_likelihood(loglik, tuple(loglik.shape))
+        if self.on_degenerate == "raise":
+            raise DegenerateLikelihoodError(rows)
+        return torch.where(bad[:, None, None], self._log_prior, out)
 
     @property
     def log_belief(self) -> torch.Tensor:

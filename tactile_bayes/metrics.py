@@ -26,6 +26,10 @@ def _pixels(true_pixel, b: int, hw: tuple[int, int], name="true_pixel") -> torch
 def _grid(belief, name="belief") -> torch.Tensor:
     t = as_tensor(belief, name)
     check_shape(t, name, (None, None, None), "(B, H, W)")
+    if torch.is_floating_point(t) and torch.isnan(t).any():
+        # a NaN belief has no argmax, entropy or NLL: every metric of it would be a silent wrong number
+        b = torch.isnan(t).flatten(1).any(dim=1).nonzero().flatten().tolist()
+        raise ValueError(f"{name}: NaN in filter(s) {b[:16]}; expected probabilities (log-probabilities: -inf allowed)")
     return t
 
 

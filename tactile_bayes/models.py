@@ -270,6 +270,11 @@ class UNetObservationModel(_TactileModel):
         obs_scale: reading scale in ``asinh(o / obs_scale)``.
     """
 
+    # Scoring a filter's several moves in one call (HistogramFilter.step_moves) runs the decoder on B M
+    # maps at once, which is slower per map than M calls of B (measured at B = 50, M = 5: 118 against
+    # 70 ms per move): the filter calls it once per move.
+    batch_moves = False
+
     def __init__(
         self,
         image_size: int = 64,

@@ -92,3 +92,12 @@ class TemperedObservation(nn.Module):
 
     def forward(self, observation, action: torch.Tensor, image) -> torch.Tensor:
         return self.scale * self.model(observation, action, image)
+
+    def __getattr__(self, name: str):
+        if name == "log_likelihood":  # only where the wrapped model scores several moves per call
+            inner = getattr(self.model, "log_likelihood", None)
+            if callable(inner):
+                return lambda observation, action, image: self.scale * inner(observation, action, image)
+        if name == "batch_moves":
+            return getattr(self.model, "batch_moves", True)
+        return super().__getattr__(name)

@@ -89,8 +89,12 @@ def multinomial_resample(log_weights, generator: torch.Generator | None = None) 
     Copies of particle ``i``: Binomial(N, w_i), mean ``N w_i``, variance ``N w_i (1 - w_i)``.
     """
     w, squeeze = _weights(log_weights)
-    idx = _invert_cdf(w, _uniform(tuple(w.shape), generator, w.device))
+    idx = _multinomial(w, generator)
     return idx[0] if squeeze else idx
+
+
+def _multinomial(w: torch.Tensor, generator) -> torch.Tensor:
+    return _invert_cdf(w, _uniform(tuple(w.shape), generator, w.device))
 
 
 def stratified_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -100,10 +104,14 @@ def stratified_resample(log_weights, generator: torch.Generator | None = None) -
     sums to ``N w_i`` over ``k``), with variance no larger than multinomial's.
     """
     w, squeeze = _weights(log_weights)
+    idx = _stratified(w, generator)
+    return idx[0] if squeeze else idx
+
+
+def _stratified(w: torch.Tensor, generator) -> torch.Tensor:
     b, n = w.shape
     k = torch.arange(n, device=w.device, dtype=torch.float64)
-    idx = _invert_cdf(w, (k + _uniform((b, n), generator, w.device)) / n)
-    return idx[0] if squeeze else idx
+    return _invert_cdf(w, (k + _uniform((b, n), generator, w.device)) / n)
 
 
 def systematic_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -113,10 +121,14 @@ def systematic_resample(log_weights, generator: torch.Generator | None = None) -
     copies, the latter with probability ``frac(N w_i)``: mean ``N w_i``.
     """
     w, squeeze = _weights(log_weights)
+    idx = _systematic(w, generator)
+    return idx[0] if squeeze else idx
+
+
+def _systematic(w: torch.Tensor, generator) -> torch.Tensor:
     b, n = w.shape
     k = torch.arange(n, device=w.device, dtype=torch.float64)
-    idx = _invert_cdf(w, (k + _uniform((b, 1), generator, w.device)) / n)
-    return idx[0] if squeeze else idx
+    return _invert_cdf(w, (k + _uniform((b, 1), generator, w.device)) / n)
 
 
 def residual_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -128,6 +140,11 @@ def residual_resample(log_weights, generator: torch.Generator | None = None) -> 
     ``k < sum floor(N w)``, and a residual draw otherwise.
     """
     w, squeeze = _weights(log_weights)
+    idx = _residual(w, generator)
+    return idx[0] if squeeze else idx
+
+
+def _residual(w: torch.Tensor, generator) -> torch.Tensor:
     b, n = w.shape
     nw = w * n
     base = nw.floor()
@@ -139,8 +156,7 @@ def residual_resample(log_weights, generator: torch.Generator | None = None) -> 
     # A row whose N w_i are all integers has no residual slots; any valid weights keep the division finite.
     resid_w = torch.where(resid_sum > 0, resid / resid_sum.clamp_min(1e-300), w)
     res_idx = _invert_cdf(resid_w, _uniform((b, n), generator, w.device))
-    idx = torch.where(k < n_det[:, None], det_idx, res_idx)
-    return idx[0] if squeeze else idx
+    return torch.where(k < n_det[:, None], det_idx, res_idx)
 
 
 RESAMPLERS = {
@@ -148,6 +164,13 @@ RESAMPLERS = {
     "stratified": stratified_resample,
     "residual": residual_resample,
     "multinomial": multinomial_resample,
+}
+# the same schemes on weights the filter has already normalised (its own update needs no input checks)
+_FROM_WEIGHTS = {
+    "systematic": _systematic,
+    "stratified": _stratified,
+    "residual": _residual,
+    "multinomial": _multinomial,
 }
 
 
@@ -369,7 +392,9 @@ class ParticleFilter(Filter):
         need = (effective_sample_size(log_w) < self.ess_threshold * self.num_particles) & ~bad
         if need.any():
             rows = need.nonzero().flatten()
-            idx = RESAMPLERS[self.resampling](log_w[rows], self.generator)  # (R, N)
+            # the public resamplers' softmax, without their input checks
+            weights = torch.softmax(log_w[rows].double(), dim=1)
+            idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
             positions = positions.clone()
             positions[rows] = positions[rows].gather(1, idx[..., None].expand(-1, -1, 2))
             log_w[rows] = -math.log(self.num_particles)

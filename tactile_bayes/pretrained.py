@@ -19,6 +19,7 @@ Layout of ``config.json``::
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 from importlib import resources
 from pathlib import Path
@@ -27,7 +28,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from ._checks import check_likelihood_scale, check_on_degenerate
 from ._io import atomic_write
+from .cli import UserError
 
 FORMAT = "tactile-bayes-pretrained"
 FORMAT_VERSION = 1
@@ -60,7 +63,7 @@ def _register_builtin() -> None:
         pass
 
 
-class PretrainedError(ValueError):
+class PretrainedError(ValueError, UserError):
     """A pretrained directory that cannot be loaded: missing, truncated, of another model type or shape."""
 
 
@@ -93,15 +96,14 @@ def save_pretrained(obj, path, metadata: dict | None = None) -> Path:
     from .histogram import HistogramFilter
 
     path = Path(path)
-    path.mkdir(parents=True, exist_ok=True)
     tensors: dict[str, torch.Tensor] = {}
     config: dict[str, Any] = {"format": FORMAT, "format_version": FORMAT_VERSION}
     if isinstance(obj, HistogramFilter):
         config["kind"] = "filter"
-        config["filter"] = {
-            "type": "HistogramFilter",
-            "on_degenerate": obj.on_degenerate,
-            "likelihood_scale": obj.likelihood_scale,
+        config["filter"] = {  # settings a user may have assigned: refuse now what could not be reloaded
+            "type": FILTER_TYPE,
+            "on_degenerate": check_on_degenerate(obj.on_degenerate),
+            "likelihood_scale": check_likelihood_scale(obj.likelihood_scale),
         }
         for role, module in (("transition", obj.transition), ("observation", obj.observation_model)):
             config[role] = _spec(module, role)
@@ -121,25 +123,64 @@ def save_pretrained(obj, path, metadata: dict | None = None) -> Path:
 
 
 # -- reading ------------------------------------------------------------------------------------------
+_JSON_KINDS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}
+
+
+def _check_value_types(cls: type, config: dict, where: str) -> None:
+    """Each config value must have the JSON type of its constructor default: a ``"x"`` where a number
+    belongs is named here (file, key, expected type), not by a float() deep in a constructor."""
+    try:
+        params = inspect.signature(cls.__init__).parameters
+    except (TypeError, ValueError):
+        return
+    for key, value in config.items():
+        p = params.get(key)
+        if p is None or p.default is inspect.Parameter.empty or p.default is None:
+            continue
+        want = type(p.default)
+        if want not in _JSON_KINDS:
+            continue
+        if want is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+        elif want is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, want)
+        if not ok:
+            raise PretrainedError(f"{where}: key {key!r} must be {_JSON_KINDS[want]}, got {value!r}")
+
+
 def _build(spec: Any, role: str, where: Path) -> nn.Module:
     _register_builtin()
+    where = where / CONFIG_NAME
     if (
         not isinstance(spec, dict)
         or not isinstance(spec.get("type"), str)
         or not isinstance(spec.get("config"), dict)
     ):
         raise PretrainedError(f"{where}: '{role}' must be {{'type': str, 'config': dict}}, got {spec!r}")
-    cls = MODEL_REGISTRY.get(spec["type"])
+    name = spec["type"]
+    cls = MODEL_REGISTRY.get(name)
     if cls is None:
         raise PretrainedError(
-            f"{where}: unknown {role} type {spec['type']!r}; known types: {sorted(MODEL_REGISTRY)}"
+            f"{where}: unknown {role} type {name!r}; known types: {sorted(MODEL_REGISTRY)}. If {name} is "
+            "your own model, import the module that defines it (its class decorated with "
+            "tactile_bayes.pretrained.register_model) before loading"
         )
+    config = spec["config"]
+    at = f"{where}: '{role}.config' of {name}"
+    _check_value_types(cls, config, at)
     try:
-        return cls(**spec["config"])
-    except TypeError as err:
-        raise PretrainedError(
-            f"{where}: config for {spec['type']} does not match its constructor: {err}"
-        ) from err
+        module = cls(**config)
+    except (TypeError, ValueError) as err:
+        raise PretrainedError(f"{at} does not match its constructor: {err}") from err
+    saved = getattr(module, "config", None)
+    if isinstance(saved, dict):
+        missing = sorted(set(saved) - set(config))
+        if missing:
+            # a default silently standing in for a lost key would give another model than was trained
+            raise PretrainedError(f"{at} is missing key(s) {missing} (it holds {sorted(config)})")
+    return module
 
 
 def _load_state(module: nn.Module, tensors: dict[str, torch.Tensor], prefix: str, where: Path) -> None:
@@ -177,6 +218,9 @@ def read_config(path) -> dict[str, Any]:
         raise PretrainedError(
             f"{cfg_path}: format_version {config.get('format_version')!r}, this version reads {FORMAT_VERSION}"
         )
+    sha = config.get("weights_sha256")
+    if sha is not None and (not isinstance(sha, str) or len(sha) != 64):
+        raise PretrainedError(f"{cfg_path}: key 'weights_sha256' must be a SHA-256 hex digest, got {sha!r}")
     return config
 
 
@@ -198,39 +242,98 @@ def _read_weights(path: Path, config: dict) -> dict[str, torch.Tensor]:
         raise PretrainedError(f"{w_path}: not a readable safetensors file ({err})") from err
 
 
-def from_pretrained(path, *, kind: str | None = None):
+def _require_checksum(path: Path, config: dict) -> None:
+    # Checked last so that a damaged file without a checksum still gets the most specific message (an
+    # unreadable header, a wrong shape); either way nothing loads without it.
+    if config.get("weights_sha256") is None:
+        raise PretrainedError(
+            f"{path / CONFIG_NAME}: no 'weights_sha256'; without it a damaged {WEIGHTS_NAME} would load "
+            "silently. Write the directory with save_pretrained (it records the checksum)"
+        )
+
+
+FILTER_TYPE = "HistogramFilter"
+FILTER_KEYS = ("type", "on_degenerate", "likelihood_scale")
+FILTER_OVERRIDES = ("on_degenerate", "likelihood_scale")
+
+
+def _filter_settings(fcfg: Any, where: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The validated ``"filter"`` section with ``overrides`` applied (each named in any error)."""
+    cfg_path = where / CONFIG_NAME
+    if not isinstance(fcfg, dict):
+        raise PretrainedError(f"{cfg_path}: key 'filter' must be an object {{{', '.join(FILTER_KEYS)}}}")
+    if fcfg.get("type") != FILTER_TYPE:
+        raise PretrainedError(
+            f"{cfg_path}: key 'filter.type' is {fcfg.get('type')!r}; this version builds only {FILTER_TYPE!r}"
+        )
+    unknown = sorted(set(fcfg) - set(FILTER_KEYS))
+    missing = sorted(set(FILTER_KEYS) - set(fcfg))
+    if unknown or missing:
+        raise PretrainedError(
+            f"{cfg_path}: key 'filter' has unknown keys {unknown} / lacks keys {missing}; expected {list(FILTER_KEYS)}"
+        )
+    settings = {}
+    for key in FILTER_OVERRIDES:
+        given = key in overrides
+        value = overrides[key] if given else fcfg[key]
+        name = f"{key} (override)" if given else f"{cfg_path}: key 'filter.{key}'"
+        try:
+            settings[key] = (check_on_degenerate if key == "on_degenerate" else check_likelihood_scale)(
+                value, name
+            )
+        except ValueError as err:
+            raise (ValueError(str(err)) if given else PretrainedError(str(err))) from None
+    return settings
+
+
+def _set_trainable(modules, trainable: bool) -> None:
+    for m in modules:
+        m.requires_grad_(trainable)
+        m.train(trainable)
+
+
+def from_pretrained(path, *, kind: str | None = None, trainable: bool = False, **overrides):
     """Rebuild what :func:`save_pretrained` wrote: a :class:`HistogramFilter` or a model.
 
     Args:
         kind: ``"filter"`` or ``"model"`` to insist on one (a clear error otherwise); None accepts either.
+        trainable: False (default): every parameter has ``requires_grad=False`` and the modules are in
+            eval mode, so stepping the filter outside ``torch.no_grad()`` builds no autograd graph. True:
+            parameters require gradients and the modules are in train mode, to fine-tune it.
+        overrides: for a filter, ``on_degenerate`` and/or ``likelihood_scale`` replacing the saved ones
+            (validated here: a bad value raises ``ValueError`` naming it).
     """
     from .histogram import HistogramFilter
 
+    if not isinstance(trainable, bool):
+        raise TypeError(f"trainable: expected True or False, got {trainable!r}")
     path = Path(path)
     config = read_config(path)
     got = config.get("kind")
     if kind is not None and got != kind:
         raise PretrainedError(f"{path}: holds a {got!r}, expected a {kind!r}")
-    tensors = _read_weights(path, config)
+    bad = sorted(set(overrides) - set(FILTER_OVERRIDES if got == "filter" else ()))
+    if bad:
+        raise TypeError(
+            f"unknown override(s) {bad}: a {got} accepts {list(FILTER_OVERRIDES) if got == 'filter' else 'none'}"
+        )
     if got == "filter":
+        settings = _filter_settings(config.get("filter"), path, overrides)
+        tensors = _read_weights(path, config)
         transition = _build(config.get("transition"), "transition", path)
         observation = _build(config.get("observation"), "observation", path)
         _load_state(transition, tensors, "transition.", path)
         _load_state(observation, tensors, "observation.", path)
-        fcfg = config.get("filter") or {}
-        try:
-            return HistogramFilter(
-                transition.eval(),
-                observation.eval(),
-                on_degenerate=fcfg.get("on_degenerate", "raise"),
-                likelihood_scale=fcfg.get("likelihood_scale", 1.0),
-            )
-        except (TypeError, ValueError) as err:
-            raise PretrainedError(f"{path}: bad 'filter' settings {fcfg}: {err}") from err
+        _require_checksum(path, config)
+        _set_trainable((transition, observation), trainable)
+        return HistogramFilter(transition, observation, **settings)
     if got == "model":
+        tensors = _read_weights(path, config)
         model = _build(config.get("model"), "model", path)
         _load_state(model, tensors, "model.", path)
-        return model.eval()
+        _require_checksum(path, config)
+        _set_trainable((model,), trainable)
+        return model
     raise PretrainedError(f"{path}: unknown kind {got!r}, expected 'filter' or 'model'")
 
 
@@ -240,19 +343,18 @@ def available_pretrained() -> list[str]:
     return sorted(p.name for p in root.iterdir() if p.is_dir() and (p / CONFIG_NAME).is_file())
 
 
-def load_pretrained(name: str, **overrides):
+def load_pretrained(name: str, *, trainable: bool = False, **overrides):
     """A ready filter shipped inside the package, e.g. ``load_pretrained("tabletop")``.
 
-    ``overrides`` are set as attributes of the returned filter (e.g. ``on_degenerate="reset"``).
+    Args:
+        trainable: see :func:`from_pretrained`; the default (False) gives a filter for inference whose
+            parameters do not require gradients.
+        overrides: ``on_degenerate`` and/or ``likelihood_scale`` replacing the shipped settings, validated
+            before anything is loaded, e.g. ``load_pretrained("tabletop", on_degenerate="reset")``.
     """
     names = available_pretrained()
     if name not in names:
         raise PretrainedError(f"no shipped pretrained filter {name!r}; available: {names or 'none yet'}")
     root = resources.files("tactile_bayes") / "pretrained" / name
     with resources.as_file(root) as p:
-        obj = from_pretrained(p)
-    for k, v in overrides.items():
-        if not hasattr(obj, k):
-            raise AttributeError(f"{type(obj).__name__} has no attribute {k!r} to override")
-        setattr(obj, k, v)
-    return obj
+        return from_pretrained(p, kind="filter", trainable=trainable, **overrides)

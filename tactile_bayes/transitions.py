@@ -41,6 +41,7 @@ class KernelTransition(nn.Module):
         self.num_actions = int(num_actions)
         self.kernel_size = int(kernel_size)
         self._off_grid_cache: dict[tuple, torch.Tensor] = {}
+        self._plan_cache: dict[tuple, tuple] = {}
 
     def log_kernel(self) -> torch.Tensor:
         """``(A, k, k)`` log-probabilities of each displacement, each action's summing to 1."""
@@ -87,8 +88,114 @@ class KernelTransition(nn.Module):
     def forward(self, log_belief: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Predicted log-belief ``(B, H, W)`` from ``log_belief`` ``(B, H, W)`` and ``action`` ``(B,)``."""
         check_shape(log_belief, "log_belief", (None, None, None), "(B, H, W)")
+        action = check_action(action, log_belief.shape[0], self.num_actions, device=log_belief.device)
+        return self.predict_log(log_belief, action)
+
+    def predict_log(self, log_belief: torch.Tensor, action: torch.Tensor, maps=None) -> torch.Tensor:
+        """:meth:`forward` without its input checks, for a caller that has validated ``log_belief``
+        ``(B, H, W)`` and ``action`` ``(B,)`` long in ``0 .. num_actions - 1`` (a filter's own steps).
+
+        When every action's kernel is a single displacement of probability 1 (a noise-free or pruned
+        kernel, as shipped) the prediction is a gather of each filter's shifted grid plus the stay rule on
+        the one edge the move leaves, one pass over the grid (:meth:`single_tap_plan`); otherwise the
+        general log-sum-exp over the kernel's taps. ``maps`` is this move's entry of :meth:`move_maps`
+        (computed for several moves at once), or None.
+        """
         b, h, w = log_belief.shape
-        action = check_action(action, b, self.num_actions, device=log_belief.device)
+        if maps is None:
+            all_maps = self.move_maps(action[:, None], h, w, log_belief.device, log_belief.dtype)
+            if all_maps is None:
+                return self._predict_general(log_belief, action)
+            maps = all_maps[0]
+        src, entry, edge = maps
+        flat = log_belief.reshape(b, h * w)
+        moved = flat.gather(1, src)
+        if entry is not None:
+            moved.scatter_(1, entry, -math.inf)
+        if edge is not None:
+            # a move that would leave the grid keeps the state: log(p(arrived) + p(stayed)) there
+            moved.scatter_(1, edge, torch.logaddexp(moved.gather(1, edge), flat.gather(1, edge)))
+        return moved.view(b, h, w)
+
+    def move_maps(self, actions: torch.Tensor, h: int, w: int, device=None, dtype=torch.float32):
+        """Each move's ``(src, entry, edge)`` index maps (see :meth:`single_tap_plan`) for ``actions``
+        ``(B, M)``, selected for all ``M`` moves at once; None when the kernels are not single taps or the
+        kernel is being trained (gradients flow only through the general path)."""
+        if torch.is_grad_enabled() and self._has_grad():
+            return None
+        plan = self.single_tap_plan(h, w, device, dtype)
+        if plan is None:
+            return None
+        b, m = actions.shape
+        # move-major, so move k's maps are one contiguous block; index_select, not plan[i][actions]:
+        # advanced indexing is ~4x slower on these shapes
+        flat = actions.t().reshape(-1)
+        picked = [None if t is None else torch.index_select(t, 0, flat).view(m, b, -1) for t in plan]
+        return [tuple(None if t is None else t[k] for t in picked) for k in range(m)]
+
+    def _has_grad(self) -> bool:
+        return any(p.requires_grad for p in self.parameters())
+
+    def single_tap_plan(self, h: int, w: int, device=None, dtype=torch.float32):
+        """Index maps of the single-tap prediction, or None when some action's kernel has more than one tap.
+
+        Returns ``(src, entry, edge)``: ``src`` ``(A, H*W)`` the source cell of each cell, ``entry``
+        ``(A, n)`` the cells no state can move into (they get probability 0) and ``edge`` ``(A, m)`` the
+        cells whose move would leave the grid (the state stays), or None where no action has any. Rows
+        shorter than the longest repeat their first index. Cached per grid and rebuilt when the
+        parameters, buffers or ``config`` change (a kernel being trained, ``min_prob`` changed).
+        """
+        state = [t.detach() for t in (*self.parameters(), *self.buffers())]
+        key = (h, w, str(device), dtype, tuple(sorted(self.config.items())))
+        hit = self._plan_cache.get(key)
+        if (
+            hit is not None
+            and len(hit[0]) == len(state)
+            and all(a.shape == b.shape and torch.equal(a, b) for a, b in zip(hit[0], state, strict=True))
+        ):
+            return hit[1]
+        plan = self._build_plan(h, w, device)
+        self._plan_cache[key] = ([t.clone() for t in state], plan)
+        return plan
+
+    def _build_plan(self, h: int, w: int, device):
+        with torch.no_grad():
+            log_k = self.log_kernel().detach().double().cpu().flatten(1)  # (A, k*k)
+        k, r = self.kernel_size, self.kernel_size // 2
+        finite = torch.isfinite(log_k)
+        if not bool((finite.sum(dim=1) == 1).all()):
+            return None
+        taps = finite.float().argmax(dim=1).tolist()
+        if any(float(log_k[a, t]) != 0.0 for a, t in enumerate(taps)):
+            return None
+        rows = torch.arange(h)[:, None].expand(h, w)
+        cols = torch.arange(w)[None, :].expand(h, w)
+        src, entry, edge = [], [], []
+        for t in taps:
+            dr, dc = t // k - r, t % k - r
+            sr, sc = rows - dr, cols - dc
+            inside = (sr >= 0) & (sr < h) & (sc >= 0) & (sc < w)
+            src.append(torch.where(inside, sr * w + sc, rows * w + cols).flatten())
+            entry.append((~inside).flatten().nonzero().flatten())
+            dest_r, dest_c = rows + dr, cols + dc
+            leaves = (dest_r < 0) | (dest_r >= h) | (dest_c < 0) | (dest_c >= w)
+            edge.append(leaves.flatten().nonzero().flatten())
+
+        def pad(idx: list[torch.Tensor]):
+            n = max(len(i) for i in idx)
+            if n == 0:
+                return None
+            if any(len(i) == 0 for i in idx):
+                return False
+            return torch.stack([torch.cat([i, i[:1].expand(n - len(i))]) for i in idx]).to(device)
+
+        entry_t, edge_t = pad(entry), pad(edge)
+        if entry_t is False or edge_t is False:
+            return None
+        return torch.stack(src).to(device), entry_t, edge_t
+
+    def _predict_general(self, log_belief: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        b, h, w = log_belief.shape
         k, r = self.kernel_size, self.kernel_size // 2
         log_k = self.log_kernel().to(log_belief.dtype)[action]  # (B, k, k)
         # One term per displacement o = (dr, dc) that some filter in the batch can take: bel shifted by o

@@ -12,6 +12,7 @@ import tactile_bayes as tb
 from analysis import collect, filter_eval
 from analysis.dataset import load_walks
 from analysis.walks import generate_walks, on_table_actions
+from tactile_bayes.cli import UserError
 from tactile_bayes.models import FactorizedObservationModel
 
 
@@ -46,7 +47,7 @@ def test_collect_resumes_to_the_same_data(tmp_path):
     resumed = load_walks(part)
     for k in ("depth", "pixels", "actions", "tactile", "seeds"):
         assert np.array_equal(getattr(whole, k), getattr(resumed, k)), k
-    with pytest.raises(SystemExit, match="other settings"):
+    with pytest.raises(UserError, match="other settings"):
         collect.main(collect.Args(**{**vars(args), "seed": 4}))
 
 
@@ -93,5 +94,5 @@ def test_filter_eval_writes_the_results_table(tmp_path):
         r = res["filters"][name]
         assert 0 <= r["success"] <= 1 and np.isfinite(r["nll"]) and r["update_ms"] > 0
         assert len(r["success_curve"]) == 3 and set(r["calibration"]) == {"0.5", "0.9", "0.95"}
-    with pytest.raises(SystemExit, match="unknown filters"):
+    with pytest.raises(UserError, match="unknown filters"):
         filter_eval.main(filter_eval.Args(filters="nope"))

@@ -20,8 +20,18 @@ def test_check_env(env_id):
         env_id, scene="uncluttered", transition_noise=0.1, observation_noise=0.05, depth_noise=True
     )
     check_env(env.unwrapped, skip_render_check=True)
+    # the noise options act: readings are noisy in free space, the depth image differs from the exact one
+    clean = gym.make(env_id, scene="uncluttered", filter="uniform")
+    obs_n, _ = env.reset(seed=3)
+    obs_c, _ = clean.reset(seed=3)
+    assert not np.array_equal(obs_n["depth"], obs_c["depth"])
+    obs_n, *_ = env.step(EAST)
+    assert obs_n["tactile"].std() > 0.03
     env = gym.make(env_id, scene="cluttered", render_mode="rgb_array")
     check_env(env.unwrapped)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8 and frame.std() > 0
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -38,10 +48,36 @@ def test_observation_and_info(env_id):
     assert reward in (0.0, 1.0) and isinstance(term, bool) and isinstance(trunc, bool)
     if env_id == "TactileNavigation-v0":
         assert obs["goal"].sum() == 1.0 and obs["goal"][tuple(info["goal"])] == 1.0
-        assert reward == float(np.abs(info["pixel"] - info["goal"]).sum() <= 3)
-    else:
-        assert reward == float(np.abs(info["pixel"] - info["estimate"]).sum() <= 1)
-    assert info["is_success"] == bool(reward)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_reward_is_recomputed_from_info_with_the_default_filter(env_id):
+    """With the default settings the filter is the shipped learned one (at tau = 8 it falls back to
+    ``uniform``, whose MAP is never near the truth): the localisation reward is then recomputed on
+    steps where the MAP does come within L1 <= 1."""
+    from analysis.walks import on_table_actions
+    from tactile_bayes import UniformObservation
+
+    env = gym.make(env_id)
+    assert not isinstance(env.unwrapped.filter.observation_model, UniformObservation)
+    rewarded = 0
+    for seed in (11, 1, 3, 5):
+        _, info = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        for _ in range(32):
+            a = int(rng.choice(on_table_actions(info["pixel"], 64)))
+            _, reward, term, trunc, info = env.step(a)
+            other = info["goal"] if env_id == "TactileNavigation-v0" else info["estimate"]
+            eps = 3 if env_id == "TactileNavigation-v0" else 1
+            assert reward == float(np.abs(info["pixel"] - other).sum() <= eps)
+            assert info["is_success"] == bool(reward) and term == bool(reward)
+            rewarded += reward
+            if term or trunc:
+                break
+        if rewarded and env_id == "TactileLocalization-v0":
+            break
+    if env_id == "TactileLocalization-v0":
+        assert rewarded >= 1, "the default filter localised in none of the episodes"
 
 
 def _episode(env, seed, actions):
@@ -205,10 +241,14 @@ def test_invalid_actions(action):
 
 
 def test_valid_action_types():
-    env = envs.TactileLocalizationEnv()
-    env.reset(seed=0)
-    for a in (np.int64(1), np.array(0), 2):
-        env.step(a)
+    env = envs.TactileLocalizationEnv(filter="uniform")
+    _, info = env.reset(seed=0)
+    pixel = info["pixel"].copy()
+    for a in (np.int64(SOUTH), np.array(NORTH), EAST):  # numpy scalar, 0-d array, int
+        _, _, term, trunc, info = env.step(a)
+        pixel += 5 * np.array(MOVE_DELTAS[int(a)])
+        np.testing.assert_array_equal(info["pixel"], pixel)  # each moved the way it names
+        assert not term and not trunc
 
 
 @pytest.mark.parametrize(

@@ -219,7 +219,18 @@ def test_every_handle_kind_is_sampled_with_random_sizes():
 def test_check_env():
     noisy = gym.make("DrawerOpening-v0", transition_noise=0.1, observation_noise=0.05, depth_noise=True)
     check_env(noisy.unwrapped, skip_render_check=True)
-    check_env(gym.make("DrawerOpening-v0", render_mode="rgb_array").unwrapped)
+    # the noise options act: noisy readings in free space, a depth image unlike the exact one
+    clean = gym.make("DrawerOpening-v0", filter="uniform")
+    obs_n, _ = noisy.reset(seed=3)
+    obs_c, _ = clean.reset(seed=3)
+    assert not np.array_equal(obs_n["depth"], obs_c["depth"])
+    obs_n, *_ = noisy.step(NORTH)
+    assert obs_n["tactile"].std() > 0.03
+    rendered = gym.make("DrawerOpening-v0", render_mode="rgb_array")
+    check_env(rendered.unwrapped)
+    rendered.reset(seed=0)
+    frame = rendered.render()
+    assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8 and frame.std() > 0
 
 
 def test_observation_spaces_and_info():

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import re
 
 import pytest
 import torch
@@ -181,25 +183,37 @@ def _rewrite_config(path, edit):
     (path / CONFIG_NAME).write_text(json.dumps(cfg))
 
 
-def test_truncated_weights_give_a_clear_error(tmp_path):
+def _refresh_checksum(path):
+    """Record the current weights file's SHA-256, so loading gets past the checksum to the next check."""
+    digest = hashlib.sha256((path / WEIGHTS_NAME).read_bytes()).hexdigest()
+    _rewrite_config(path, lambda c: c.update(weights_sha256=digest))
+
+
+def test_truncated_weights_give_a_clear_error(tmp_path, error_text):
     save_pretrained(MODELS["factorized"](), tmp_path)
     w = tmp_path / WEIGHTS_NAME
     w.write_bytes(w.read_bytes()[: w.stat().st_size // 2])
-    with pytest.raises(PretrainedError, match="truncated"):
+    with pytest.raises(PretrainedError) as ei:
         from_pretrained(tmp_path)
-    # without the checksum to catch it, the safetensors parser must still refuse it clearly
-    _rewrite_config(tmp_path, lambda c: c.pop("weights_sha256"))
-    with pytest.raises(PretrainedError, match="safetensors"):
+    assert "checksum mismatch" in error_text(ei)
+    # with a checksum that matches the damaged file, the safetensors parser must still refuse it clearly
+    _refresh_checksum(tmp_path)
+    with pytest.raises(PretrainedError) as ei:
         from_pretrained(tmp_path)
+    assert "not a readable safetensors file" in error_text(ei)
 
 
-def test_wrong_shape_weights_give_a_clear_error(tmp_path):
+def test_wrong_shape_weights_give_a_clear_error(tmp_path, error_text):
     save_pretrained(MODELS["factorized"](feature_dim=6), tmp_path / "a")
     save_pretrained(MODELS["factorized"](feature_dim=3), tmp_path / "b")
     (tmp_path / "a" / WEIGHTS_NAME).write_bytes((tmp_path / "b" / WEIGHTS_NAME).read_bytes())
-    _rewrite_config(tmp_path / "a", lambda c: c.pop("weights_sha256"))
-    with pytest.raises(PretrainedError, match=r"has shape .* expects"):
+    with pytest.raises(PretrainedError) as ei:
         from_pretrained(tmp_path / "a")
+    assert "checksum mismatch" in error_text(ei)  # b's weights do not belong to a's config
+    _refresh_checksum(tmp_path / "a")
+    with pytest.raises(PretrainedError) as ei:
+        from_pretrained(tmp_path / "a")
+    assert re.search(r"has shape .* expects", error_text(ei))
 
 
 def test_another_model_type_gives_a_clear_error(tmp_path):

@@ -244,6 +244,18 @@ def test_interface():
         assert callable(getattr(pf, name))
     with pytest.raises(RuntimeError, match="reset"):
         _ = pf.log_belief
+    # the shared interface behaves: a uniform start, then one step onto a sharp likelihood
+    b, h, w = 2, 8, 8
+    assert pf.reset(torch.zeros(b, h, w)) is pf
+    bel = pf.belief
+    assert bel.shape == (b, h, w) and torch.allclose(bel.sum(dim=(1, 2)), torch.ones(b), atol=1e-5)
+    assert (bel > 0).float().mean() > 0.9  # particles cover the grid
+    h0 = pf.entropy()
+    assert h0.shape == (b,) and (h0 <= math.log(h * w) + 1e-4).all() and (h0 > math.log(h * w) - 0.5).all()
+    peak = torch.tensor([[3, 5], [6, 1]])
+    assert pf.step(gaussian_map(peak, h, w, 0.3), torch.tensor([0, 2])) is pf
+    assert torch.equal(pf.map_estimate(), peak)
+    assert (pf.entropy() < h0 - 2).all()
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -36,35 +37,42 @@ def test_round_trip_gives_identical_beliefs(tmp_path):
     assert cfg["transition"]["type"] == "ConvTransition" and cfg["metadata"] == {"note": "test"}
 
 
-def test_truncated_weights_give_clear_error(tmp_path):
-    _trained_like_filter().save_pretrained(tmp_path / "f")
-    w = tmp_path / "f" / "model.safetensors"
-    w.write_bytes(w.read_bytes()[:-10])
-    with pytest.raises(PretrainedError, match="truncated|corrupt"):
-        HistogramFilter.from_pretrained(tmp_path / "f")
-
-
-def test_truncated_weights_without_checksum_still_clear(tmp_path):
-    _trained_like_filter().save_pretrained(tmp_path / "f")
-    cfg_path = tmp_path / "f" / "config.json"
+def _refresh_checksum(d):
+    """Record the current weights file's SHA-256, so loading gets past the checksum to the next check."""
+    cfg_path = d / "config.json"
     cfg = json.loads(cfg_path.read_text())
-    del cfg["weights_sha256"]
+    cfg["weights_sha256"] = hashlib.sha256((d / "model.safetensors").read_bytes()).hexdigest()
     cfg_path.write_text(json.dumps(cfg))
+
+
+def test_truncated_weights_give_clear_error(tmp_path, error_text):
+    _trained_like_filter().save_pretrained(tmp_path / "f")
     w = tmp_path / "f" / "model.safetensors"
     w.write_bytes(w.read_bytes()[:-10])
-    with pytest.raises(PretrainedError, match="safetensors"):
+    with pytest.raises(PretrainedError) as ei:
         HistogramFilter.from_pretrained(tmp_path / "f")
+    assert "checksum mismatch" in error_text(ei)
 
 
-def test_wrong_shape_and_wrong_type(tmp_path):
+def test_truncated_weights_with_a_matching_checksum_still_clear(tmp_path, error_text):
+    _trained_like_filter().save_pretrained(tmp_path / "f")
+    w = tmp_path / "f" / "model.safetensors"
+    w.write_bytes(w.read_bytes()[:-10])
+    _refresh_checksum(tmp_path / "f")  # the checksum cannot catch it: the safetensors parser must
+    with pytest.raises(PretrainedError) as ei:
+        HistogramFilter.from_pretrained(tmp_path / "f")
+    assert "not a readable safetensors file" in error_text(ei)
+
+
+def test_wrong_shape_and_wrong_type(tmp_path, error_text):
     _trained_like_filter().save_pretrained(tmp_path / "f")
     cfg_path = tmp_path / "f" / "config.json"
     cfg = json.loads(cfg_path.read_text())
     cfg["transition"]["config"]["kernel_size"] = 3
-    del cfg["weights_sha256"]
     cfg_path.write_text(json.dumps(cfg))
-    with pytest.raises(PretrainedError, match="shape"):
+    with pytest.raises(PretrainedError) as ei:
         HistogramFilter.from_pretrained(tmp_path / "f")
+    assert "shape" in error_text(ei)
     cfg["transition"]["type"] = "os.system"
     cfg_path.write_text(json.dumps(cfg))
     with pytest.raises(PretrainedError, match="unknown transition type"):
@@ -118,7 +126,7 @@ def test_bad_steps():
     ll[1, 2, 3] = float("inf")
     with pytest.raises(ValueError, match=r"\+inf"):
         f.update(ll, torch.tensor([0, 0]))
-    with pytest.raises(ValueError, match=r"\(B, H, W\) = \(2, 4, 4\)"):
+    with pytest.raises(ValueError, match=r"\(2, 4, 4\)"):  # the expected shape is named
         f.update(torch.zeros(2, 4, 5), torch.tensor([0, 0]))
     with pytest.raises(ValueError, match="probability"):
         ShiftTransition(1.5)

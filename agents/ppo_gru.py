@@ -1,0 +1,517 @@
+"""PPO-GRU: recurrent PPO over the depth image (+ goal) and the raw tactile readings; no belief.
+
+    python agents/ppo_gru.py --task localization --total-timesteps 60000
+
+The paper's recurrent baseline. The same image encoder as PPO-Belief (``--encoder``) encodes the depth
+image (and, for navigation, the goal's one-hot image); its features are concatenated with the step's
+tactile readings ``(5, tau, 2)`` (the last action's five pixel moves; squashed by
+``sign(x) log(1 + |x|)``, since readings run from ~0 in free space to ~15 rad/s off an edge) and the
+one-hot of the agent's previous action (none at an episode's start: without it the readings do not say
+which way the hand moved, which the belief filter is told), and fed to a GRU whose output drives the
+policy and value heads. The environment still runs the belief filter, because the localisation reward
+and ``is_success`` are judged on its argmax, but the policy never sees the belief.
+
+Recurrent PPO details:
+
+* The GRU's hidden state is reset to zeros exactly at an episode's first observation. Under gymnasium's
+  next-step autoreset a done step returns the final observation; the next step resets that
+  sub-environment, ignores its action and returns the new episode's first observation. That autoreset
+  step carries no transition (masked out of GAE and the losses, as in ``ppo_belief.py``), and the
+  observation after it starts the new episode: ``episode_start`` is True there.
+* A rollout keeps the hidden state it started with; each update replays whole sub-environments'
+  sequences (minibatches of ``num_envs // num_minibatches`` environments x ``num_steps``) from it.
+* Everything else (GAE, advantage normalisation, clipped value loss, orthogonal initialisation,
+  learning-rate annealing, gradient clipping, truncation bootstrapping, checkpoints, resume, export,
+  evaluation) is PPO-Belief's, imported from ``agents/ppo_belief.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import deque
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as `python agents/ppo_gru.py`: make the repository importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import torch.nn as nn  # noqa: E402
+
+from agents import ppo_belief as pb  # noqa: E402
+
+AGENT_NAME = "ppo-gru"
+
+
+@dataclass
+class Args(pb.Args):
+    gru_hidden: int = 256
+    """GRU hidden units"""
+    num_minibatches: int = 4
+    """minibatches per epoch; each holds num_envs // num_minibatches whole environments' sequences"""
+
+
+# ---------------------------------------------------------------------------------------------------
+# The network
+
+
+def squash_tactile(tactile: torch.Tensor) -> torch.Tensor:
+    """``(B, 5, tau, 2)`` rad/s -> ``(B, 5 * tau * 2)``, ``sign(x) log(1 + |x|)``."""
+    x = torch.nan_to_num(tactile.float(), nan=0.0).flatten(1)
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+class GRUAgent(nn.Module):
+    """Image encoder -> [features, tactile, previous action] -> GRU -> policy and value heads."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        tactile_dim: int,
+        num_actions: int,
+        encoder: str = "nature",
+        hidden: int = 256,
+        image_size: int = 64,
+    ):
+        super().__init__()
+        if encoder not in pb.ENCODERS:
+            raise ValueError(f"encoder: expected one of {sorted(pb.ENCODERS)}, got {encoder!r}")
+        self.num_actions = num_actions
+        self.encoder, features = pb.ENCODERS[encoder](in_channels, image_size)
+        self.gru = nn.GRU(features + tactile_dim + num_actions + 1, hidden)
+        for name, param in self.gru.named_parameters():
+            if "bias" in name:
+                nn.init.constant_(param, 0)
+            elif "weight" in name:
+                nn.init.orthogonal_(param, 1.0)
+        self.actor = pb.layer_init(nn.Linear(hidden, num_actions), std=0.01)
+        self.critic = pb.layer_init(nn.Linear(hidden, 1), std=1.0)
+
+    def step_inputs(self, images, tactile, prev_action):
+        """Per-step GRU inputs ``(N, D)``; ``prev_action`` is ``num_actions`` for "none"."""
+        onehot = nn.functional.one_hot(prev_action, self.num_actions + 1).float()
+        return torch.cat([self.encoder(images), squash_tactile(tactile), onehot], dim=1)
+
+    def recur(self, inputs, hidden, episode_start):
+        """``inputs`` (T * B, D) in time-major order, ``hidden`` (1, B, H), ``episode_start`` (T * B,):
+        the hidden state is zeroed before every step that starts an episode. Returns (T * B, H), hidden."""
+        batch = hidden.shape[1]
+        inputs = inputs.reshape((-1, batch, inputs.shape[-1]))
+        starts = episode_start.reshape((-1, batch)).float()
+        outs = []
+        for x, s in zip(inputs, starts, strict=True):
+            hidden = hidden * (1.0 - s).view(1, -1, 1)
+            out, hidden = self.gru(x.unsqueeze(0), hidden)
+            outs.append(out)
+        return torch.flatten(torch.cat(outs), 0, 1), hidden
+
+    def get_value(self, images, tactile, prev_action, hidden, episode_start):
+        out, _ = self.recur(self.step_inputs(images, tactile, prev_action), hidden, episode_start)
+        return self.critic(out).squeeze(-1)
+
+    def get_action_and_value(self, images, tactile, prev_action, hidden, episode_start, action=None):
+        out, hidden = self.recur(self.step_inputs(images, tactile, prev_action), hidden, episode_start)
+        logits = self.actor(out)
+        dist = torch.distributions.Categorical(logits=logits)
+        if action is None:
+            action = torch.multinomial(dist.probs, 1).squeeze(-1)
+        return action, dist.log_prob(action), dist.entropy(), self.critic(out).squeeze(-1), hidden
+
+
+def config_from_args(args: dict, agent: str = AGENT_NAME) -> dict:
+    """The policy config of a training checkpoint's Args."""
+    a = Args(**args)
+    num_actions = 5 if a.task == "drawer" else 4
+    config = pb.policy_config(a, num_actions, pb.input_channels(a.task, use_belief=False), "none", agent)
+    config.update({"gru_hidden": a.gru_hidden, "tactile_shape": [5, 16, 2]})
+    return config
+
+
+def build_agent(config: dict) -> GRUAgent:
+    tactile_dim = int(np.prod(config["tactile_shape"]))
+    return GRUAgent(
+        len(config["channels"]),
+        tactile_dim,
+        config["num_actions"],
+        config["encoder"],
+        config["gru_hidden"],
+        config["image_size"],
+    )
+
+
+class RecurrentPolicy:
+    """A trained PPO-GRU network as a policy: ``reset(num_envs)``, ``act(obs, episode_start=None)``.
+
+    Keeps each sub-environment's hidden state and previous action; ``episode_start`` (bool per
+    sub-environment) zeroes them where an episode begins (``reset`` zeroes them all: call it, or pass
+    ``episode_start``, at every new episode of a single environment). Samples actions by default."""
+
+    recurrent = True
+
+    def __init__(
+        self, model: GRUAgent, config: dict, device="cpu", deterministic: bool = False, seed: int = 0
+    ):
+        self.model = model.to(device).eval()
+        self.config = config
+        self.device = torch.device(device)
+        self.deterministic = deterministic
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(int(seed))
+        self.reset(1)
+
+    def reset(self, num_envs: int = 1, seed: int | None = None) -> None:
+        self.num_envs = int(num_envs)
+        self.hidden = torch.zeros((1, self.num_envs, self.config["gru_hidden"]), device=self.device)
+        self.prev_action = torch.full((self.num_envs,), self.config["num_actions"], device=self.device)
+        self.fresh = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        if seed is not None:
+            self.generator.manual_seed(int(seed))
+
+    @torch.no_grad()
+    def act(self, obs: dict, episode_start=None):
+        missing = [c for c in self.config["channels"] + ["tactile"] if c not in obs]
+        if missing:
+            raise ValueError(
+                f"act: the observation has no {missing} (keys {sorted(obs)}); this policy was trained on "
+                f"{self.config['task']} ({self.config['env_id']})"
+            )
+        single = np.asarray(obs["depth"]).ndim == 2
+        if single:
+            obs = {k: np.asarray(v)[None] for k, v in obs.items()}
+        n = len(obs["depth"])
+        if n != self.num_envs:
+            raise ValueError(f"act: got {n} observations after reset({self.num_envs}); call reset({n}) first")
+        start = self.fresh.clone()
+        if episode_start is not None:
+            start |= torch.as_tensor(np.asarray(episode_start, bool).reshape(n), device=self.device)
+        self.prev_action = torch.where(start, self.config["num_actions"], self.prev_action)
+        images = pb.obs_to_tensor(obs, self.config["channels"], "max", self.device)
+        tactile = torch.as_tensor(np.asarray(obs["tactile"]), dtype=torch.float32, device=self.device)
+        inputs = self.model.step_inputs(images, tactile, self.prev_action.long())
+        out, self.hidden = self.model.recur(inputs, self.hidden, start)
+        logits = self.model.actor(out)
+        if self.deterministic:
+            a = logits.argmax(dim=-1)
+        else:
+            a = torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=self.generator).squeeze(-1)
+        self.prev_action = a
+        self.fresh[:] = False
+        a = a.cpu().numpy().astype(np.int64)
+        return int(a[0]) if single else a
+
+
+def evaluate_model(model, config, eval_env, episodes: int, seed: int, device) -> pb.EvalResult:
+    policy = RecurrentPolicy(model, config, device=device, seed=seed)
+    policy.reset(eval_env.num_envs)
+    was_training = model.training
+    with torch.random.fork_rng(devices=[]):
+        result = pb.run_episodes(policy.act, eval_env, episodes, seed)
+    model.train(was_training)
+    return result
+
+
+# ---------------------------------------------------------------------------------------------------
+# Training
+
+
+def train(args: Args) -> dict:
+    """Train (or resume) one PPO-GRU run; returns a summary dict."""
+    ckpt = None
+    if args.resume is not None:
+        ckpt = pb.load_checkpoint(args.resume)
+        if ckpt["agent"] != AGENT_NAME:
+            raise ValueError(f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {AGENT_NAME}")
+        saved = Args(**ckpt["args"])
+        for name in pb.RESUME_OVERRIDABLE:
+            setattr(saved, name, getattr(args, name))
+        args = saved
+    pb.check_args(args)
+    if args.num_envs % args.num_minibatches != 0:
+        raise ValueError(
+            f"num_envs ({args.num_envs}) must be a multiple of num_minibatches ({args.num_minibatches}): "
+            "a minibatch holds whole environments' sequences"
+        )
+    T, B = args.num_steps, args.num_envs
+    batch_size = T * B
+    num_updates = max(1, args.total_timesteps // batch_size)
+    device = pb.resolve_device(args.device)
+    torch.set_num_threads(args.torch_threads)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    if args.output_dir is None:
+        args.output_dir = str(
+            Path("runs") / f"{AGENT_NAME}-{args.task}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+        )
+    out_dir = Path(args.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    eval_seed = args.seed + 1_000_000 if args.eval_seed is None else args.eval_seed
+
+    train_env = pb.make_env(args, B)
+    eval_env = pb.make_env(args, min(B, 8))
+    num_actions = int(train_env.single_action_space.n)
+    config = config_from_args(asdict(args))
+    channels = config["channels"]
+    tactile_shape = tuple(train_env.single_observation_space["tactile"].shape)
+    config["tactile_shape"] = list(tactile_shape)
+
+    torch.manual_seed(args.seed)
+    model = build_agent(config).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
+    rng = np.random.default_rng(args.seed)
+    start_update, global_step, wall_before = 1, 0, 0.0
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
+        start_update, global_step = int(ckpt["update"]) + 1, int(ckpt["global_step"])
+        wall_before = float(ckpt["wall_time"])
+
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm.auto import tqdm
+
+    writer = SummaryWriter(str(out_dir), purge_step=global_step if ckpt is not None else None)
+    obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
+    tac_buf = torch.zeros((T, B, *tactile_shape), device=device)
+    prev_buf = torch.zeros((T, B), dtype=torch.long, device=device)
+    start_buf = torch.zeros((T, B), dtype=torch.bool, device=device)
+    actions = torch.zeros((T, B), dtype=torch.long, device=device)
+    logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
+    terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
+    valid = torch.zeros((T, B), dtype=torch.bool, device=device)
+
+    ep_ret, ep_len = np.zeros(B), np.zeros(B, np.int64)
+    recent = deque(maxlen=100)
+    bar = tqdm(
+        total=num_updates * batch_size,
+        initial=(start_update - 1) * batch_size,
+        disable=not args.progress,
+        unit="step",
+        desc=f"{AGENT_NAME} {args.task}",
+        dynamic_ncols=True,
+    )
+    ckpt_path = out_dir / "checkpoint.pt"
+    t_start, steps_this_session = time.perf_counter(), 0
+    obs_np, pending, last_eval = None, np.zeros(B, bool), None
+    hidden = torch.zeros((1, B, args.gru_hidden), device=device)
+    prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
+    episode_start = torch.ones(B, dtype=torch.bool, device=device)
+    for update in range(start_update, num_updates + 1):
+        if (update - 1) % args.checkpoint_every == 0 or obs_np is None:
+            obs_np, _ = train_env.reset(seed=pb.episode_seed(args.seed, update))
+            pending[:] = False
+            ep_ret[:], ep_len[:] = 0.0, 0
+            hidden = torch.zeros((1, B, args.gru_hidden), device=device)
+            prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
+            episode_start = torch.ones(B, dtype=torch.bool, device=device)
+        if args.anneal_lr:
+            optimizer.param_groups[0]["lr"] = (1.0 - (update - 1.0) / num_updates) * args.learning_rate
+        initial_hidden = hidden.clone()
+
+        for t in range(T):
+            images = pb.obs_to_tensor(obs_np, channels, "max", device)
+            tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
+            prev_action = torch.where(episode_start, num_actions, prev_action)
+            obs_buf[t], tac_buf[t], prev_buf[t], start_buf[t] = images, tactile, prev_action, episode_start
+            valid[t] = torch.as_tensor(~pending, device=device)
+            with torch.no_grad():
+                action, logprob, _, value, hidden = model.get_action_and_value(
+                    images, tactile, prev_action, hidden, episode_start
+                )
+            actions[t], logprobs[t], values[t] = action, logprob, value
+            obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
+            live = ~pending
+            global_step += int(live.sum())
+            steps_this_session += B
+            rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
+            terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
+            truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
+            ep_ret += np.where(live, r, 0.0)
+            ep_len += live
+            done = (term | trunc) & live
+            for i in np.flatnonzero(done):
+                success = bool(info["is_success"][i])
+                recent.append((ep_ret[i], ep_len[i], success))
+                writer.add_scalar("charts/episodic_return", ep_ret[i], global_step)
+                writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
+                writer.add_scalar("charts/success", float(success), global_step)
+                ep_ret[i], ep_len[i] = 0.0, 0
+            # the observation after an autoreset step is the first of a new episode
+            episode_start = torch.as_tensor(pending, device=device)
+            prev_action = action
+            pending = done
+
+        with torch.no_grad():
+            images = pb.obs_to_tensor(obs_np, channels, "max", device)
+            tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
+            nxt_prev = torch.where(episode_start, num_actions, prev_action)
+            next_value = model.get_value(images, tactile, nxt_prev, hidden, episode_start)
+        advantages, returns = pb.compute_gae(
+            rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
+        )
+
+        envs_per_mb = B // args.num_minibatches
+        clipfracs, approx_kl, old_approx_kl = [], torch.zeros(()), torch.zeros(())
+        pg_loss = v_loss = entropy_loss = torch.zeros(())
+        for _epoch in range(args.update_epochs):
+            env_order = rng.permutation(B)
+            for k in range(args.num_minibatches):
+                mb_envs = torch.as_tensor(env_order[k * envs_per_mb : (k + 1) * envs_per_mb], device=device)
+                m = valid[:, mb_envs].reshape(-1)
+                if not m.any():
+                    continue
+                _, newlogprob, entropy, newvalue, _ = model.get_action_and_value(
+                    obs_buf[:, mb_envs].reshape((-1, len(channels), 64, 64)),
+                    tac_buf[:, mb_envs].reshape((-1, *tactile_shape)),
+                    prev_buf[:, mb_envs].reshape(-1),
+                    initial_hidden[:, mb_envs],
+                    start_buf[:, mb_envs].reshape(-1),
+                    actions[:, mb_envs].reshape(-1),
+                )
+                newlogprob, entropy, newvalue = newlogprob[m], entropy[m], newvalue[m]
+                mb_logp = logprobs[:, mb_envs].reshape(-1)[m]
+                mb_adv = advantages[:, mb_envs].reshape(-1)[m]
+                mb_ret = returns[:, mb_envs].reshape(-1)[m]
+                mb_val = values[:, mb_envs].reshape(-1)[m]
+                logratio = newlogprob - mb_logp
+                ratio = logratio.exp()
+                with torch.no_grad():
+                    old_approx_kl = (-logratio).mean()
+                    approx_kl = ((ratio - 1) - logratio).mean()
+                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+                if args.norm_adv and len(mb_adv) > 1:
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                pg_loss = torch.max(
+                    -mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+                ).mean()
+                if args.clip_vloss:
+                    v_clipped = mb_val + torch.clamp(newvalue - mb_val, -args.clip_coef, args.clip_coef)
+                    v_loss = 0.5 * torch.max((newvalue - mb_ret) ** 2, (v_clipped - mb_ret) ** 2).mean()
+                else:
+                    v_loss = 0.5 * ((newvalue - mb_ret) ** 2).mean()
+                entropy_loss = entropy.mean()
+                loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
+                optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+                optimizer.step()
+            if args.target_kl is not None and approx_kl > args.target_kl:
+                break
+
+        elapsed = time.perf_counter() - t_start
+        sps = steps_this_session / max(elapsed, 1e-9)
+        writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
+        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
+        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
+        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
+        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
+        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
+        writer.add_scalar("losses/clipfrac", float(np.mean(clipfracs)) if clipfracs else 0.0, global_step)
+        writer.add_scalar("charts/SPS", sps, global_step)
+        bar.update(batch_size)
+        if recent:
+            bar.set_postfix(success=f"{np.mean([e[2] for e in recent]):.2f}", sps=f"{sps:.0f}")
+
+        if args.eval_every > 0 and update % args.eval_every == 0 and update < num_updates:
+            last_eval = evaluate_model(model, config, eval_env, args.eval_episodes, eval_seed, device)
+            writer.add_scalar("eval/success", last_eval.success_rate, global_step)
+            writer.add_scalar("eval/episodic_return", last_eval.mean_reward, global_step)
+            writer.add_scalar("eval/episodic_length", last_eval.mean_length, global_step)
+        boundary = update % args.checkpoint_every == 0
+        stopping = (
+            boundary
+            and args.stop_after_updates is not None
+            and (update - start_update + 1 >= args.stop_after_updates)
+        )
+        if boundary or update == num_updates:
+            pb.save_checkpoint(
+                ckpt_path,
+                {
+                    "format": pb.CHECKPOINT_FORMAT,
+                    "agent": AGENT_NAME,
+                    "args": asdict(args),
+                    "update": update,
+                    "global_step": global_step,
+                    "wall_time": wall_before + elapsed,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "numpy_rng": json.dumps(rng.bit_generator.state),
+                },
+            )
+            if update < num_updates:
+                wall_now = wall_before + elapsed
+                progress = {
+                    "final": False,
+                    "global_step": global_step,
+                    "update": update,
+                    "wall_time_s": round(wall_now, 1),
+                    "sps": round(global_step / max(wall_now, 1e-9), 1),
+                }
+                pb.export_policy(model, {**config, **progress}, out_dir / "policy")
+        if stopping and update < num_updates:
+            bar.close()
+            writer.close()
+            train_env.close()
+            eval_env.close()
+            print(f"stopped after update {update}/{num_updates}; continue with --resume {ckpt_path}")
+            return {"global_step": global_step, "stopped_at_update": update, "checkpoint": str(ckpt_path)}
+    bar.close()
+    wall = wall_before + (time.perf_counter() - t_start)
+    sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)
+    final = evaluate_model(model, config, eval_env, args.final_eval_episodes, eval_seed, device)
+    rand = pb.run_episodes(
+        pb.random_policy(num_actions, eval_seed), eval_env, args.final_eval_episodes, eval_seed
+    )
+    writer.add_scalar("eval/success", final.success_rate, global_step)
+    writer.close()
+    config.update(
+        {
+            "final": True,
+            "update": num_updates,
+            "global_step": global_step,
+            "wall_time_s": round(wall, 1),
+            "sps": round(global_step / max(wall, 1e-9), 1),
+            "eval": {
+                "episodes": final.episodes,
+                "seed": eval_seed,
+                "success_rate": final.success_rate,
+                "random_success_rate": rand.success_rate,
+            },
+        }
+    )
+    policy_dir = pb.export_policy(model, config, out_dir / "policy")
+    train_env.close()
+    eval_env.close()
+    print(
+        f"\n{AGENT_NAME} on {pb.TASK_IDS[args.task]} after {global_step} steps "
+        f"({wall / 60:.1f} min, {sps:.0f} steps/s):\n"
+        f"  success over {final.episodes} evaluation episodes (seed {eval_seed}): learned policy "
+        f"{final.success_rate:.3f}   random policy {rand.success_rate:.3f}\n"
+        f"  TensorBoard logs: tensorboard --logdir {out_dir}\n"
+        f"  checkpoint:       {ckpt_path}\n"
+        f"  exported policy:  {policy_dir} (analysis.evaluate.load_policy('{policy_dir}'))"
+    )
+    return {
+        "global_step": global_step,
+        "wall_time_s": wall,
+        "sps": sps,
+        "success_rate": final.success_rate,
+        "random_success_rate": rand.success_rate,
+        "output_dir": str(out_dir),
+        "policy_dir": str(policy_dir),
+        "last_eval": last_eval,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict | None:
+    import tyro
+
+    args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
+    return train(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,346 @@
+"""Evaluate the paper's agents: shipped policies, exported policies or training checkpoints.
+
+    python -m analysis.evaluate --agent ppo-belief --task localization --scene uncluttered \\
+        --episodes 500 --seed 20261216 --json results/eval_ppo_belief_localization.json
+
+Without ``--checkpoint`` the shipped policy ``<agent>-<task>`` (``agents/pretrained/``) is used;
+``--checkpoint`` takes an exported policy directory (``runs/<run>/policy``), its ``config.json``, or a
+training ``checkpoint.pt`` (read with ``torch.load(weights_only=True)``). ``random-belief`` needs no
+weights: uniform random actions, the belief filter deciding success.
+
+Actions: a trained policy *samples* from its action distribution (with its own generator, seeded by
+``--seed``, so a run is reproducible); ``--deterministic`` takes the argmax instead. A deterministic
+policy can cycle forever where the belief does not change (moving back and forth in free space), which
+the sampled one escapes; the paper's agents are stochastic PPO policies.
+
+The JSON has ``agent, task, scene, episodes, seed, transition_noise, observation_noise, success_rate,
+mean_reward`` (mean episodic reward x 100, as in the paper's tables), ``reward_se`` (its standard error),
+``mean_length, length_se`` and ``steps_per_s`` (agent steps per second, policy and environment).
+
+In Python::
+
+    from analysis.evaluate import load_policy, evaluate
+    import envs
+    policy = load_policy("ppo-belief-localization")            # or a path to an exported policy
+    env = envs.make_vec("TactileLocalization-v0", 8, scene=my_scene)   # or gym.make(...) / a single env
+    print(evaluate(policy, env, episodes=100, seed=0))
+
+``policy.reset(num_envs)`` then ``policy.act(obs)`` take the observation dicts of ``envs.make_vec``
+(batched: an ``(n,)`` array of actions) or of a single environment (an ``int``); a recurrent policy is
+told where episodes start with ``act(obs, episode_start=mask)`` (``evaluate`` does this).
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agents.random_belief import RandomBeliefPolicy
+
+TASK_IDS = {
+    "localization": "TactileLocalization-v0",
+    "navigation": "TactileNavigation-v0",
+    "drawer": "DrawerOpening-v0",
+}
+AGENTS = ("ppo-belief", "ppo-predict", "ppo-gru", "random-belief")
+NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
+
+
+def _policy_from_config(config: dict, state: dict, device, deterministic: bool, seed: int):
+    agent = config.get("agent")
+    if agent in ("ppo-belief", "ppo-predict"):
+        from agents.ppo_belief import FeedForwardPolicy, build_agent
+
+        model = build_agent(config)
+        model.load_state_dict(state, strict=True)
+        return FeedForwardPolicy(model, config, device=device, deterministic=deterministic, seed=seed)
+    if agent == "ppo-gru":
+        from agents.ppo_gru import RecurrentPolicy, build_agent
+
+        model = build_agent(config)
+        model.load_state_dict(state, strict=True)
+        return RecurrentPolicy(model, config, device=device, deterministic=deterministic, seed=seed)
+    raise ValueError(f"policy config names agent {agent!r}; expected one of {AGENTS[:3]}")
+
+
+def load_policy(name_or_path, *, device: str = "cpu", deterministic: bool = False, seed: int = 0):
+    """A policy object with ``reset(num_envs)`` and ``act(obs) -> actions``.
+
+    Args:
+        name_or_path: a shipped name (``agents.pretrained.SHIPPED_POLICIES``, e.g.
+            ``"ppo-belief-localization"``), ``"random-belief-<task>"``, an exported policy directory or
+            its ``config.json`` (JSON + safetensors, the SHA-256 checked; never unpickled), or a training
+            ``checkpoint.pt`` (``torch.load(weights_only=True)``).
+        device: torch device of the network.
+        deterministic: take the argmax action instead of sampling (see the module docstring).
+        seed: seed of the policy's sampling generator.
+    """
+    from agents import pretrained
+    from agents.ppo_belief import load_checkpoint, read_policy_files
+
+    name = str(name_or_path)
+    if name.startswith("random-belief"):
+        task = name[len("random-belief-") :] if name.startswith("random-belief-") else "localization"
+        if task not in NUM_ACTIONS:
+            raise ValueError(
+                f"load_policy: {name!r}: expected random-belief-<task>, task in {list(NUM_ACTIONS)}"
+            )
+        return RandomBeliefPolicy(NUM_ACTIONS[task], seed=seed, task=task)
+    if name in pretrained.SHIPPED_POLICIES:
+        path = pretrained.policy_dir(name)
+    else:
+        path = Path(name_or_path)
+        if not path.exists():
+            raise FileNotFoundError(
+                f"load_policy: {name!r} is neither a shipped policy {list(pretrained.SHIPPED_POLICIES)} "
+                "nor an existing path"
+            )
+    if path.is_file() and path.suffix == ".pt":
+        ckpt = load_checkpoint(path)
+        args = ckpt["args"]
+        agent = ckpt["agent"]
+        if agent == "ppo-gru":
+            from agents.ppo_gru import config_from_args
+        else:
+            from agents.ppo_belief import config_from_args
+        config = config_from_args(args, agent)
+        return _policy_from_config(config, ckpt["model"], device, deterministic, seed)
+    config, state = read_policy_files(path)
+    return _policy_from_config(config, state, device, deterministic, seed)
+
+
+def _accepts_episode_start(policy) -> bool:
+    try:
+        return "episode_start" in inspect.signature(policy.act).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _summary(rewards, lengths, successes, steps: int, seconds: float) -> dict:
+    n = len(rewards)
+    r, ln = np.asarray(rewards, float), np.asarray(lengths, float)
+
+    def se(x):  # undefined for one episode: None (JSON null), never NaN
+        return float(x.std(ddof=1) / math.sqrt(n)) if n > 1 else None
+
+    return {
+        "episodes": n,
+        "success_rate": float(np.mean(successes)),
+        "mean_reward": float(100.0 * r.mean()),
+        "reward_se": None if n < 2 else 100.0 * se(r),
+        "mean_length": float(ln.mean()),
+        "length_se": se(ln),
+        "steps_per_s": float(steps / max(seconds, 1e-9)),
+    }
+
+
+def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **meta) -> dict:
+    """Run exactly ``episodes`` episodes of ``policy`` on ``env`` and summarise them.
+
+    Args:
+        policy: anything with ``reset(num_envs)`` and ``act(obs)`` (see :func:`load_policy`).
+        env: a vector env from ``envs.make_vec`` (next-step autoreset; sub-environment ``i`` plays
+            ``episodes // n`` episodes, one more for the first ``episodes % n``), or a single gymnasium
+            env (``reset(seed=seed)`` once, then ``reset()`` between episodes). A user ``envs.Scene``
+            works through either.
+        episodes: number of episodes (>= 1).
+        seed: the episodes' seed (training used other seeds: see the agents' ``--eval-seed``).
+        progress: show a tqdm bar.
+        **meta: extra keys for the result (``agent``, ``task``, ``scene``, noise levels, ...).
+
+    Returns:
+        ``{"episodes", "seed", "success_rate", "mean_reward", "reward_se", "mean_length", "length_se",
+        "steps_per_s", **meta}``; ``mean_reward`` is x 100.
+    """
+    from gymnasium.vector import AutoresetMode, VectorEnv
+    from tqdm.auto import tqdm
+
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes: expected an integer >= 1, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed: expected an integer, got {type(seed).__name__}")
+    if not (hasattr(policy, "act") and hasattr(policy, "reset")):
+        raise TypeError(
+            f"policy: expected an object with reset(num_envs) and act(obs), got {type(policy).__name__}"
+        )
+    with_start = _accepts_episode_start(policy)
+    rewards, lengths, successes = [], [], []
+    bar = tqdm(total=int(episodes), unit="ep", desc="evaluate", disable=not progress, dynamic_ncols=True)
+    t0, steps = time.perf_counter(), 0
+    if isinstance(env, VectorEnv):
+        mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        if mode != AutoresetMode.NEXT_STEP:
+            raise ValueError(f"evaluate: the vector env must use AutoresetMode.NEXT_STEP, not {mode}")
+        n = env.num_envs
+        quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
+        count = np.zeros(n, np.int64)
+        ep_ret, ep_len = np.zeros(n), np.zeros(n, np.int64)
+        policy.reset(n)
+        obs, _ = env.reset(seed=int(seed))
+        start, pending = np.ones(n, bool), np.zeros(n, bool)
+        while (count < quota).any():
+            actions = policy.act(obs, episode_start=start) if with_start else policy.act(obs)
+            obs, r, term, trunc, info = env.step(np.asarray(actions, dtype=np.int64))
+            live = ~pending  # a pending row's step was the autoreset after its done: no transition
+            steps += int((live & (count < quota)).sum())
+            ep_ret += np.where(live, r, 0.0)
+            ep_len += live
+            done = (term | trunc) & live
+            for i in np.flatnonzero(done):
+                if count[i] < quota[i]:
+                    rewards.append(float(ep_ret[i]))
+                    lengths.append(int(ep_len[i]))
+                    successes.append(bool(info["is_success"][i]))
+                    count[i] += 1
+                    bar.update(1)
+                ep_ret[i], ep_len[i] = 0.0, 0
+            start, pending = pending, done
+    else:
+        policy.reset(1)
+        for k in range(int(episodes)):
+            obs, info = env.reset(seed=int(seed)) if k == 0 else env.reset()
+            if k > 0:
+                policy.reset(1)
+            total, length, first = 0.0, 0, True
+            while True:
+                if with_start:
+                    a = policy.act(obs, episode_start=np.array([first]))
+                else:
+                    a = policy.act(obs)
+                first = False
+                obs, r, term, trunc, info = env.step(int(np.asarray(a).reshape(())))
+                total, length, steps = total + float(r), length + 1, steps + 1
+                if term or trunc:
+                    break
+            rewards.append(total)
+            lengths.append(length)
+            successes.append(bool(info["is_success"]))
+            bar.update(1)
+    bar.close()
+    out = {"seed": int(seed), **meta}
+    out.update(_summary(rewards, lengths, successes, steps, time.perf_counter() - t0))
+    return out
+
+
+def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
+    p = Path(path)
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(data, indent=2, sort_keys=False) + "\n"
+    json.loads(text)
+    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m analysis.evaluate",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--agent", required=True, choices=AGENTS)
+    ap.add_argument("--task", required=True, choices=tuple(TASK_IDS))
+    ap.add_argument(
+        "--scene",
+        default="uncluttered",
+        choices=("uncluttered", "cluttered", "mesh"),
+        help="tabletop scene preset (the drawer task has none: only 'uncluttered' is accepted)",
+    )
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="policy directory, its config.json, or a training checkpoint.pt (default: shipped)",
+    )
+    ap.add_argument("--episodes", type=int, required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--transition-noise", type=float, default=0.0)
+    ap.add_argument("--observation-noise", type=float, default=0.0)
+    ap.add_argument("--num-envs", type=int, default=8, help="sub-environments of the vector env")
+    ap.add_argument("--device", default="cpu", help="torch device of the policy network")
+    ap.add_argument("--deterministic", action="store_true", help="argmax actions instead of samples")
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--json", default=None, help="where the result JSON is written (atomically)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if a.episodes < 1:
+        ap.error(f"--episodes: expected an integer >= 1, got {a.episodes}")
+    if a.num_envs < 1:
+        ap.error(f"--num-envs: expected an integer >= 1, got {a.num_envs}")
+    for flag, v in (("--transition-noise", a.transition_noise), ("--observation-noise", a.observation_noise)):
+        if not math.isfinite(v) or v < 0 or (flag == "--transition-noise" and v > 1):
+            ap.error(
+                f"{flag}: expected {'a probability in [0, 1]' if 'trans' in flag else 'a value >= 0'}, got {v}"
+            )
+    if a.task == "drawer" and a.scene != "uncluttered":
+        ap.error("--scene: the drawer task has no scene presets (leave --scene at its default)")
+    import envs
+
+    if a.agent == "random-belief":
+        if a.checkpoint is not None:
+            ap.error("--checkpoint: random-belief has no weights")
+        policy = RandomBeliefPolicy(NUM_ACTIONS[a.task], seed=a.seed, task=a.task)
+    else:
+        try:
+            policy = load_policy(
+                a.checkpoint or f"{a.agent}-{a.task}",
+                device=a.device,
+                deterministic=a.deterministic,
+                seed=a.seed,
+            )
+        except (FileNotFoundError, ValueError) as err:
+            ap.error(str(err))
+        cfg = policy.config
+        if cfg.get("agent") != a.agent or cfg.get("task") != a.task:
+            ap.error(
+                f"--checkpoint is a {cfg.get('agent')} policy for {cfg.get('task')}, not {a.agent} for {a.task}"
+            )
+    kwargs = {"transition_noise": a.transition_noise, "observation_noise": a.observation_noise}
+    if a.task != "drawer":
+        kwargs["scene"] = a.scene
+    env = envs.make_vec(TASK_IDS[a.task], a.num_envs, **kwargs)
+    meta = {
+        "agent": a.agent,
+        "task": a.task,
+        "scene": a.scene,
+        "transition_noise": a.transition_noise,
+        "observation_noise": a.observation_noise,
+    }
+    res = evaluate(policy, env, a.episodes, a.seed, progress=not a.no_progress, **meta)
+    env.close()
+    keys = (
+        "agent",
+        "task",
+        "scene",
+        "episodes",
+        "seed",
+        "transition_noise",
+        "observation_noise",
+        "success_rate",
+        "mean_reward",
+        "reward_se",
+        "mean_length",
+        "length_se",
+        "steps_per_s",
+    )
+    out = {k: res[k] for k in keys}
+    if a.json is not None:
+        write_json_atomic(a.json, out)
+    print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(0 if main() else 1)

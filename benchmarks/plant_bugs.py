@@ -1,0 +1,309 @@
+"""Plant realistic bugs one at a time in a copy of the repository and report which tests catch them.
+
+    python benchmarks/plant_bugs.py                 # every mutant, each against its relevant test files
+    python benchmarks/plant_bugs.py --only localization_epsilon_2 finger1_copies_finger0
+    python benchmarks/plant_bugs.py --list
+
+Not part of the CI suite (it runs the relevant test files once per mutant, a few minutes in all). The
+working tree is copied to a temporary directory once; each mutant rewrites one file there by a regex
+(never by line number, so the script keeps working while the code around the target moves), runs the
+mutant's test files in the copy with the copy first on ``sys.path``, and restores the file. A pattern
+that no longer matches is reported as NOT PLANTED, not as caught. Tests that already fail on the
+unmodified copy are listed first and never count as catching a mutant.
+
+Exit status: 0 if every planted mutant was caught, 1 if any survived or could not be planted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ENV_TESTS = ("tests/test_task_definitions.py", "tests/test_envs_api.py")
+TACTILE_TESTS = ("tests/test_tactile_channels.py", "tests/test_envs_physics.py", "tests/test_envs_api.py")
+PRETRAINED_TESTS = (
+    "tests/test_pretrained_integrity.py",
+    "tests/test_models.py",
+    "tests/test_pretrained_and_inputs.py",
+)
+DRAWER_TESTS = ("tests/test_task_definitions.py", "tests/test_envs_drawer.py")
+METRIC_TESTS = ("tests/test_summarise.py", "tests/test_metrics.py")
+SHIPPED_TESTS = ("tests/test_shipped_filter.py",)
+
+
+@dataclasses.dataclass(frozen=True)
+class Mutant:
+    name: str
+    file: str
+    # alternatives, tried in order: (regex, replacement); the first that matches exactly once is planted
+    patterns: tuple[tuple[str, str], ...]
+    tests: tuple[str, ...]
+    note: str = ""
+
+
+MUTANTS = (
+    # -- the five of issue 13 ---------------------------------------------------------------------------
+    Mutant(
+        "localization_epsilon_2",
+        "envs/tabletop.py",
+        ((r"(?m)^LOCALIZATION_EPSILON = 1\b", "LOCALIZATION_EPSILON = 2"),),
+        ENV_TESTS,
+        "localisation reward at L1 <= 2",
+    ),
+    Mutant(
+        "tabletop_default_max_steps_64",
+        "envs/tabletop.py",
+        ((r"(?s)(class TabletopEnv\(CoreEnv\):.*?max_steps: int = )32\b", r"\g<1>64"),),
+        ENV_TESTS,
+        "TabletopEnv's default horizon 32 -> 64",
+    ),
+    Mutant(
+        "weights_checksum_disabled",
+        "tactile_bayes/pretrained.py",
+        ((r"if [^\n]*weights_sha256[^\n]*digest[^\n]*:", "if False:"),),
+        PRETRAINED_TESTS,
+        "the weights_sha256 comparison never fires",
+    ),
+    Mutant(
+        "missing_checksum_accepted",
+        "tactile_bayes/pretrained.py",
+        ((r'if config\.get\("weights_sha256"\) is None:', "if False:"),),
+        PRETRAINED_TESTS,
+        "a config without weights_sha256 loads unchecked (needs issue 10's 'require the checksum')",
+    ),
+    Mutant(
+        "summarise_default_epsilon_2",
+        "tactile_bayes/metrics.py",
+        ((r"(def summarise\([^)]*?epsilon: int = )1\b", r"\g<1>2"),),
+        METRIC_TESTS,
+    ),
+    Mutant(
+        "finger1_copies_finger0",
+        "envs/tabletop.py",
+        (
+            (
+                r"qv_idx = \[lay\.state_qvel\(dof\) for dof in lay\.finger_dof\]",
+                "qv_idx = [lay.state_qvel(lay.finger_dof[0])] * 2",
+            ),
+            (r"(?m)^(\s*)(readings = [^\n]*\n)", r"\g<1>\g<2>\g<1>readings[..., 1] = readings[..., 0]\n"),
+        ),
+        TACTILE_TESTS,
+        "the second finger's reading replaced by the first's",
+    ),
+    # -- others of the same kind ------------------------------------------------------------------------
+    Mutant(
+        "fingers_swapped",
+        "envs/tabletop.py",
+        ((r"for dof in lay\.finger_dof\]", "for dof in lay.finger_dof[::-1]]"),),
+        TACTILE_TESTS,
+        "channel 0 reads finger 1 and channel 1 finger 0",
+    ),
+    Mutant(
+        "tactile_sign_flipped",
+        "envs/tabletop.py",
+        ((r"np\.clip\(r, -TACTILE_LIMIT", "np.clip(-r, -TACTILE_LIMIT"),),
+        TACTILE_TESTS,
+        "joint velocities reported with the opposite sign",
+    ),
+    Mutant(
+        "navigation_epsilon_4",
+        "envs/tabletop.py",
+        ((r"(?m)^NAVIGATION_EPSILON = 3\b", "NAVIGATION_EPSILON = 4"),),
+        ENV_TESTS,
+    ),
+    Mutant(
+        "navigation_epsilon_2",
+        "envs/tabletop.py",
+        ((r"(?m)^NAVIGATION_EPSILON = 3\b", "NAVIGATION_EPSILON = 2"),),
+        ENV_TESTS,
+    ),
+    Mutant(
+        "no_termination_on_success",
+        "envs/tabletop.py",
+        ((r"terminated\[i\] = success\b", "terminated[i] = False"),),
+        ENV_TESTS,
+    ),
+    Mutant(
+        "truncation_one_step_late",
+        "envs/tabletop.py",
+        ((r"row\.steps >= self\.max_steps", "row.steps > self.max_steps"),),
+        ENV_TESTS,
+    ),
+    Mutant(
+        "image_edge_off_by_one",
+        "envs/tabletop.py",
+        ((r"inside = \(\(p >= 0\) & \(p < n\)\)", "inside = ((p >= 0) & (p <= n))"),),
+        ENV_TESTS,
+        "column/row 64 counted as on the image",
+    ),
+    Mutant(
+        "drawer_default_max_steps_32",
+        "envs/drawer.py",
+        ((r"(?m)^MAX_STEPS = 16\b", "MAX_STEPS = 32"),),
+        DRAWER_TESTS,
+    ),
+    Mutant(
+        "drawer_open_threshold_2cm",
+        "envs/drawer.py",
+        ((r"(?m)^OPEN_THRESHOLD = 0\.05\b", "OPEN_THRESHOLD = 0.02"),),
+        DRAWER_TESTS,
+    ),
+    Mutant(
+        "summarise_coverage_not_strict",
+        "tactile_bayes/metrics.py",
+        ((r"above < q\b", "above <= q"),),
+        METRIC_TESTS,
+    ),
+    Mutant(
+        "default_filter_not_the_shipped_one",
+        "envs/filters.py",
+        ((r'DEFAULT_PREFERENCE = \("tabletop", ', "DEFAULT_PREFERENCE = ("),),
+        SHIPPED_TESTS,
+        "the environments silently default to a weaker filter",
+    ),
+    Mutant(
+        "shipped_likelihood_scale_10x_too_small",
+        "tactile_bayes/pretrained/tabletop/config.json",
+        ((r'"likelihood_scale": (\d*\.?\d+)', lambda m: f'"likelihood_scale": {float(m.group(1)) / 10!r}'),),
+        SHIPPED_TESTS,
+        "a miscalibrated shipped filter (config edited, weights intact)",
+    ),
+)
+
+
+def _ignore(_dir, names):
+    skip = {".git", ".venv", ".ci-venv", "__pycache__", ".pytest_cache", ".ruff_cache", ".hypothesis", "runs"}
+    return [n for n in names if n in skip or n.endswith(".egg-info")]
+
+
+def _env(copy: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(copy) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("OMP_NUM_THREADS", "1")
+    env.setdefault("MKL_NUM_THREADS", "1")
+    env.setdefault("MPLBACKEND", "Agg")
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    return env
+
+
+def _check_imports_from_copy(copy: Path) -> None:
+    code = "import envs, tactile_bayes, analysis; print(envs.__file__, tactile_bayes.__file__, analysis.__file__)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=copy, env=_env(copy), capture_output=True, text=True, check=True
+    ).stdout.split()
+    for f in out:
+        if not Path(f).resolve().is_relative_to(copy.resolve()):
+            raise SystemExit(f"the copy imports {f} from outside {copy}: mutants would not be tested")
+
+
+_FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+)", re.M)
+
+
+def _run_tests(copy: Path, tests, timeout: float) -> tuple[set[str], str, float]:
+    # addopts cleared: the project's own -q on top of this one would drop the closing counts
+    cmd = [sys.executable, "-m", "pytest", "-o", "addopts=", "-q", "-rfE", "-p", "no:cacheprovider", *tests]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, cwd=copy, env=_env(copy), capture_output=True, text=True, timeout=timeout)
+        out = proc.stdout + proc.stderr
+    except subprocess.TimeoutExpired as err:
+        out = f"TIMEOUT after {timeout:.0f} s\n{err.stdout or ''}"
+        return {"<timeout>"}, out, time.perf_counter() - t0
+    failed = set(_FAILED.findall(out))
+    if proc.returncode not in (0, 1) and not failed:  # collection error, crash
+        failed = {f"<pytest exit {proc.returncode}>"}
+    return failed, out, time.perf_counter() - t0
+
+
+_COUNTS = re.compile(r"(\d+) (passed|failed|errors?|skipped)\b")
+
+
+def _summary(out: str) -> str:
+    """pytest's closing counts, e.g. "58 passed, 2 failed"."""
+    last = out.strip().splitlines()[-1] if out.strip() else ""
+    return ", ".join(f"{n} {what}" for n, what in _COUNTS.findall(last))
+
+
+def _plant(path: Path, mutant: Mutant) -> str | None:
+    """Rewrite ``path`` with the first pattern that matches exactly once; the pattern used, or None."""
+    src = path.read_text()
+    for pattern, repl in mutant.patterns:
+        matches = list(re.finditer(pattern, src))
+        if len(matches) == 1:
+            new = re.sub(pattern, repl, src, count=1)
+            if new != src:
+                path.write_text(new)
+                return pattern
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--only", nargs="*", help="mutant names to run (default: all)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
+    args = ap.parse_args(argv)
+    if args.list:
+        for m in MUTANTS:
+            print(f"{m.name:40s} {m.file:45s} {m.note}")
+        return 0
+    chosen = [m for m in MUTANTS if not args.only or m.name in args.only]
+    unknown = set(args.only or ()) - {m.name for m in MUTANTS}
+    if unknown:
+        print(f"unknown mutant(s) {sorted(unknown)}; see --list", file=sys.stderr)
+        return 2
+
+    tmp = Path(tempfile.mkdtemp(prefix="plant_bugs_"))
+    copy = tmp / "repo"
+    shutil.copytree(REPO, copy, ignore=_ignore)
+    try:
+        _check_imports_from_copy(copy)
+        all_tests = sorted({t for m in chosen for t in m.tests})
+        baseline, out, secs = _run_tests(copy, all_tests, args.timeout * 2)
+        print(f"baseline ({len(all_tests)} files, {secs:.0f} s, {_summary(out)}): {len(baseline)} failing")
+        for t in sorted(baseline):
+            print(f"    already failing: {t}")
+        rows = []
+        for m in chosen:
+            path = copy / m.file
+            original = path.read_bytes()
+            used = _plant(path, m)
+            if used is None:
+                rows.append((m, "NOT PLANTED", [], 0.0))
+                print(f"{m.name:40s} NOT PLANTED (no pattern matches {m.file} exactly once)", flush=True)
+                continue
+            try:
+                failed, out, secs = _run_tests(copy, m.tests, args.timeout)
+            finally:
+                path.write_bytes(original)
+            catchers = sorted(failed - baseline)
+            status = "caught" if catchers else "SURVIVED"
+            rows.append((m, status, catchers, secs))
+            print(f"{m.name:40s} {status:9s} ({secs:4.0f} s, {_summary(out)})", flush=True)
+            for t in catchers:
+                print(f"    {t}", flush=True)
+        n_caught = sum(r[1] == "caught" for r in rows)
+        print(f"\n{n_caught} of {len(rows)} mutants caught")
+        for m, status, _, _ in rows:
+            if status != "caught":
+                print(f"  {status}: {m.name} ({m.file}: {m.note or 'see MUTANTS'})")
+        return 0 if n_caught == len(rows) else 1
+    finally:
+        if args.keep:
+            print(f"copy kept at {copy}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

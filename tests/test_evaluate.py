@@ -1,0 +1,143 @@
+"""analysis.evaluate: loading exported policies (JSON + safetensors, checksummed), evaluate(), the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import envs
+from agents import ppo_belief as pb
+from agents import ppo_gru, pretrained
+from analysis import evaluate as ev
+
+KEYS = [
+    "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
+    "mean_reward", "reward_se", "mean_length", "length_se", "steps_per_s",
+]  # fmt: skip
+
+
+def _export_belief(tmp_path, task="localization", agent="ppo-belief", seed=0):
+    torch.manual_seed(seed)
+    args = pb.Args(task=task)
+    config = pb.config_from_args(pb.asdict(args), agent)
+    model = pb.build_agent(config)
+    return model, config, pb.export_policy(model, config, tmp_path / f"{agent}-{task}")
+
+
+def _obs_batch(task="localization", n=3, seed=0):
+    env = envs.make_vec(pb.TASK_IDS[task], n, filter="uniform")
+    obs, _ = env.reset(seed=seed)
+    obs, *_ = env.step(np.arange(n) % 4)
+    return obs
+
+
+@pytest.mark.parametrize("task", ["localization", "navigation", "drawer"])
+def test_load_policy_round_trips_an_exported_policy(tmp_path, task):
+    model, config, path = _export_belief(tmp_path, task)
+    for target in (path, path / "config.json"):
+        policy = ev.load_policy(target, deterministic=True)
+        loaded = policy.model.state_dict()
+        assert loaded.keys() == model.state_dict().keys()
+        assert all(torch.equal(loaded[k], v) for k, v in model.state_dict().items())
+    obs = _obs_batch(task)
+    x = pb.obs_to_tensor(obs, config["channels"], config["belief_transform"], "cpu")
+    with torch.no_grad():
+        expected = model.actor(model.encoder(x)).argmax(-1).numpy()
+    batched = policy.act(obs)
+    assert batched.dtype == np.int64 and batched.tolist() == expected.tolist()
+    single = policy.act({k: v[1] for k, v in obs.items()})  # one environment's observation
+    assert isinstance(single, int) and single == expected[1]
+    cfg = json.loads((path / "config.json").read_text())
+    assert cfg["agent"] == "ppo-belief" and cfg["num_actions"] == (5 if task == "drawer" else 4)
+
+
+def test_load_policy_round_trips_a_gru_policy_and_its_checkpoint(tmp_path):
+    flags = (
+        "--total-timesteps 32 --num-envs 2 --num-minibatches 1 --num-steps 16 --eval-every 0 "
+        "--final-eval-episodes 1 --no-progress --env-filter uniform"
+    )
+    out = ppo_gru.main([*flags.split(), "--output-dir", str(tmp_path / "g")])
+    exported = ev.load_policy(out["policy_dir"], deterministic=True)
+    from_ckpt = ev.load_policy(tmp_path / "g" / "checkpoint.pt", deterministic=True)
+    for k, v in exported.model.state_dict().items():
+        assert torch.equal(v, from_ckpt.model.state_dict()[k])
+    obs = _obs_batch(n=2)
+    exported.reset(2)
+    from_ckpt.reset(2)
+    assert exported.act(obs).tolist() == from_ckpt.act(obs).tolist()
+    assert torch.equal(exported.hidden, from_ckpt.hidden) and exported.hidden.abs().sum() > 0
+
+
+def test_a_tampered_or_mismatched_policy_is_refused_with_a_clear_error(tmp_path):
+    _, _, path = _export_belief(tmp_path)
+    blob = bytearray((path / "model.safetensors").read_bytes())
+    blob[-1] ^= 1
+    (path / "model.safetensors").write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match="SHA-256"):
+        ev.load_policy(path)
+    with pytest.raises(FileNotFoundError, match="neither a shipped policy"):
+        ev.load_policy(tmp_path / "nowhere")
+    if "ppo-belief-localization" not in pretrained.available():
+        with pytest.raises(FileNotFoundError, match="not in this installation"):
+            ev.load_policy("ppo-belief-localization")
+    _, _, nav = _export_belief(tmp_path, "navigation")
+    with pytest.raises(ValueError, match=r"no \['goal'\]"):
+        ev.load_policy(nav).act(_obs_batch("localization"))
+
+
+def test_evaluate_runs_exactly_the_requested_episodes_reproducibly():
+    env = envs.make_vec("TactileLocalization-v0", 3, filter="uniform", max_steps=4)
+    runs = [
+        ev.evaluate(ev.RandomBeliefPolicy(4, seed=1), env, episodes=7, seed=5, progress=False)
+        for _ in range(2)
+    ]
+    a, b = runs
+    assert a["episodes"] == 7
+    assert {k: v for k, v in a.items() if k != "steps_per_s"} == {
+        k: v for k, v in b.items() if k != "steps_per_s"
+    }
+    assert 1 <= a["mean_length"] <= 4 and a["mean_reward"] == pytest.approx(100 * a["success_rate"])
+    assert a["reward_se"] is not None and np.isfinite(a["reward_se"])
+
+
+def test_evaluate_accepts_a_single_environment_and_a_user_scene(tmp_path):
+    _, _, path = _export_belief(tmp_path)
+    policy = ev.load_policy(path, seed=3)
+    scene = envs.sample_scene("uncluttered", np.random.default_rng(0))
+    single = gym.make("TactileLocalization-v0", scene=scene, filter="uniform", max_steps=3)
+    res = ev.evaluate(policy, single, episodes=3, seed=2, progress=False, scene="mine")
+    assert res["episodes"] == 3 and res["scene"] == "mine" and 1 <= res["mean_length"] <= 3
+
+
+def test_cli_writes_the_contract_json(tmp_path):
+    _, _, path = _export_belief(tmp_path)
+    out = tmp_path / "res.json"
+    argv = (
+        f"--agent ppo-belief --task localization --scene uncluttered --checkpoint {path} --episodes 4 --seed 9 "
+        f"--transition-noise 0.05 --observation-noise 0.01 --num-envs 2 --no-progress --json {out}"
+    )
+    ev.main(argv.split())
+    data = json.loads(out.read_text())
+    assert list(data) == KEYS
+    assert data["episodes"] == 4 and data["transition_noise"] == 0.05 and data["agent"] == "ppo-belief"
+    with pytest.raises(SystemExit):
+        ev.main(
+            argv.replace("--agent ppo-belief", "--agent ppo-gru").split()
+        )  # wrong agent for these weights
+    with pytest.raises(SystemExit):
+        ev.main(argv.replace("--episodes 4", "--episodes 0").split())
+
+
+@pytest.mark.parametrize("name", pretrained.available())
+def test_every_shipped_policy_loads_and_acts_on_its_task(name):
+    policy = ev.load_policy(name, deterministic=True)
+    task = policy.config["task"]
+    assert name == f"{policy.config['agent']}-{task}" and policy.config.get("final") is True
+    obs = _obs_batch(task, n=2)
+    policy.reset(2)
+    actions = policy.act(obs)
+    assert actions.shape == (2,) and ((actions >= 0) & (actions < policy.config["num_actions"])).all()
