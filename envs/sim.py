@@ -336,9 +336,22 @@ def _add_mesh_body(spec: mujoco.MjSpec, k: int, asset, scale: float, pos, yaw: f
     return body
 
 
+_BASE_SPECS: dict[tuple, mujoco.MjSpec] = {}
+
+
+def _base_spec_copy(camera: Camera) -> mujoco.MjSpec:
+    """A fresh copy of :func:`_base_spec`, built once per camera: copying a spec is much cheaper than
+    building it at every episode, and the copy compiles to the same model byte for byte."""
+    key = (camera.image_size, camera.height, camera.view_size)
+    spec = _BASE_SPECS.get(key)
+    if spec is None:
+        spec = _BASE_SPECS[key] = _base_spec(camera)
+    return spec.copy()
+
+
 def scene_spec(scene: Scene, camera: Camera) -> mujoco.MjSpec:
     """The full model of a fixed scene: each object a static body of its own."""
-    spec = _base_spec(camera)
+    spec = _base_spec_copy(camera)
     for k, obj in enumerate(scene.objects):
         if isinstance(obj, Primitive):
             _add_primitive(spec, k, obj)

@@ -99,6 +99,20 @@ def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
     )
 
 
+def _max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """``F.max_pool2d(x, 2)`` for even ``H, W``, as two pairwise maxima over strided views: the same values
+    bit for bit (a max is exact) and several times faster than the CPU pooling kernel on the one-image
+    batches an environment encodes at each reset (see BENCHMARKS.md). With autograd recording, the
+    pooling kernel is kept: its gradient at ties (all to one input, where ``maximum`` splits it) is what
+    training has always used."""
+    if x.requires_grad and torch.is_grad_enabled():
+        return F.max_pool2d(x, 2)
+    b, c, h, w = x.shape
+    rows = x.reshape(b, c, h // 2, 2, w)
+    y = torch.maximum(rows[:, :, :, 0], rows[:, :, :, 1]).view(b, c, h // 2, w // 2, 2)
+    return torch.maximum(y[..., 0], y[..., 1])
+
+
 class _Contracting(nn.Module):
     """U-Net contracting path: ``depth`` levels of conv block + 2x2 max-pool, then a bottleneck block."""
 
@@ -115,7 +129,7 @@ class _Contracting(nn.Module):
         for level in self.levels:
             x = level(x)
             skips.append(x)
-            x = F.max_pool2d(x, 2)
+            x = _max_pool_2x2(x)
         return UNetEncoding(tuple(skips), self.bottom(x))
 
 

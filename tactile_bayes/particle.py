@@ -213,10 +213,25 @@ def bilinear_log_likelihood(log_likelihood: torch.Tensor, positions: torch.Tenso
     keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
     """
     b, h, w = log_likelihood.shape
-    idx, wts = _corners(positions, h, w)
-    vals = log_likelihood.flatten(1).gather(1, idx.flatten(1)).view_as(wts)
+    r = positions[..., 0].clamp(0, h - 1)
+    c = positions[..., 1].clamp(0, w - 1)
+    r0, c0 = r.floor(), c.floor()
+    fr, fc = r - r0, c - c0
+    # the four corners as planes of one (B, 4, N) tensor, read by one gather: with the corner axis in
+    # the middle every op runs over whole contiguous planes, faster than a (B, N, 4) stack reduced over
+    # its size-4 last axis, and the maximum and the corner-by-corner sum give the same values
+    top_left = r0.long() * w + c0.long()
+    down = torch.where(r0 < h - 1, w, 0)
+    right = (c0 < w - 1).long()
+    cells = torch.cat([top_left, top_left + right, top_left + down, top_left + down + right], dim=1)
+    vals = log_likelihood.reshape(b, h * w).gather(1, cells).view(b, 4, -1)
+    gr, gc = 1 - fr, 1 - fc
+    weights = torch.stack([gr * gc, gr * fc, fr * gc, fr * fc], dim=1)
     # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
-    return torch.logsumexp(wts.log() + vals, dim=-1)
+    terms = weights.log() + vals
+    peak = terms.amax(dim=1)
+    peak = peak.masked_fill(peak.abs() == math.inf, 0.0)  # all four -inf: log 0 = -inf, not NaN
+    return (terms - peak[:, None]).exp().sum(dim=1).log() + peak
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -355,13 +370,16 @@ class ParticleFilter(Filter):
         b, n = self.log_weights.shape
         h, w = self.grid_shape
         device = self.positions.device
-        direction = action[:, None].expand(b, n)
+        deltas = move_deltas(device, torch.float32)
         if self.transition_noise > 0:
+            direction = action[:, None].expand(b, n)
             slip = _uniform((b, n), self.generator, device) < self.transition_noise
             # (a + k) mod 4 for k uniform in {1, 2, 3} is each of the other three moves with probability 1/3.
             k = (_uniform((b, n), self.generator, device) * 3).floor().long().clamp_max(2) + 1
             direction = torch.where(slip, (direction + k) % NUM_MOVES, direction)
-        moved = self.positions + move_deltas(device, torch.float32)[direction]
+            moved = self.positions + deltas[direction]
+        else:  # every particle of a filter moves alike: one (B, 1, 2) offset, no (B, N) table lookup
+            moved = self.positions + deltas[action][:, None, :]
         cell = (moved + 0.5).floor()
         size = torch.tensor([h, w], device=device, dtype=torch.float32)
         on_grid = ((cell >= 0) & (cell < size)).all(dim=-1, keepdim=True)
@@ -379,20 +397,27 @@ class ParticleFilter(Filter):
         log_w = self.log_weights + ll
         log_z = torch.logsumexp(log_w, dim=1)
         bad = ~torch.isfinite(log_z)
-        if bad.any() and self.on_degenerate == "raise":
+        any_bad = bool(bad.any())
+        if any_bad and self.on_degenerate == "raise":
             raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
-        log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
+        log_w = log_w - (torch.where(bad, torch.zeros_like(log_z), log_z) if any_bad else log_z)[:, None]
         positions = self.positions
-        if bad.any():  # on_degenerate == "reset"
+        if any_bad:  # on_degenerate == "reset"
             rows = bad.nonzero().flatten()
             positions = positions.clone()
             positions[rows] = self._sample_prior(rows)
             log_w[rows] = -math.log(self.num_particles)
         self.last_degenerate = bad
         need = (effective_sample_size(log_w) < self.ess_threshold * self.num_particles) & ~bad
-        if need.any():
-            rows = need.nonzero().flatten()
+        n_need = int(need.sum())
+        if n_need == need.numel():  # every filter resamples (the common case): no row selection
             # the public resamplers' softmax, without their input checks
+            idx = _FROM_WEIGHTS[self.resampling](torch.softmax(log_w.double(), dim=1), self.generator)
+            positions = positions.gather(1, idx[..., None].expand(-1, -1, 2))
+            log_w = torch.full_like(log_w, -math.log(self.num_particles))
+            self.num_resamples = self.num_resamples + 1
+        elif n_need:
+            rows = need.nonzero().flatten()
             weights = torch.softmax(log_w[rows].double(), dim=1)
             idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
             positions = positions.clone()

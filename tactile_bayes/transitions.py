@@ -127,6 +127,11 @@ class KernelTransition(nn.Module):
         if plan is None:
             return None
         b, m = actions.shape
+        if m > 1 and bool((actions == actions[:, :1]).all()):
+            # every move repeats its filter's action (an environment's agent step): one selection serves
+            # all M moves, M times fewer (B, H*W) index rows copied
+            picked = [None if t is None else torch.index_select(t, 0, actions[:, 0]) for t in plan]
+            return [tuple(picked)] * m
         # move-major, so move k's maps are one contiguous block; index_select, not plan[i][actions]:
         # advanced indexing is ~4x slower on these shapes
         flat = actions.t().reshape(-1)

@@ -8,6 +8,7 @@ learned filter and the comparators (particle, Kalman, UKF). Every belief must ma
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from pathlib import Path
@@ -302,3 +303,112 @@ def test_likelihood_scale_is_validated_when_set():
     for bad in (math.nan, 0.0, -1.0, math.inf):
         with pytest.raises(ValueError, match="likelihood_scale: expected a positive finite number"):
             f.likelihood_scale = bad
+
+
+def test_step_moves_with_one_action_per_filter_equals_successive_steps():
+    """An environment's agent step repeats one action five times: the move maps are then selected once
+    for all five moves, and the beliefs must be those of five step() calls."""
+    import tactile_bayes as tb
+
+    f1, f2 = tb.load_pretrained("tabletop"), tb.load_pretrained("tabletop")
+    g = torch.Generator().manual_seed(2)
+    img = torch.rand(4, 64, 64, generator=g)
+    obs = torch.randn(4, 5, 16, 2, generator=g) * 3
+    act = torch.tensor([0, 1, 2, 3])[:, None].expand(4, 5)
+    with torch.inference_mode():
+        f1.reset(img)
+        f2.reset(img)
+        for _ in range(4):  # long enough for the belief to reach the grid's edges
+            f1.step_moves(obs, act)
+            for m in range(5):
+                f2.step(obs[:, m], act[:, m])
+        torch.testing.assert_close(f1.belief, f2.belief, rtol=1e-4, atol=1e-9)
+
+
+def test_image_encoding_without_autograd_equals_the_training_path_bit_for_bit():
+    """Without autograd the encoder pools with pairwise maxima; with autograd (training) it runs the
+    pooling kernel. Both must give the same encoding, bit for bit."""
+    import tactile_bayes as tb
+
+    model = copy.deepcopy(tb.load_pretrained("tabletop").observation_model).requires_grad_(True)
+    g = torch.Generator().manual_seed(0)
+    img = torch.rand(3, 64, 64, generator=g)
+    img[0, :8, :8] = 0.0  # flat patches: ties inside pooling windows
+    img[1, 10:20, 10:20] = 0.5
+    with torch.no_grad():
+        fast = model.encode_image(img)
+    with torch.enable_grad():
+        slow = model.encode_image(img)
+    assert slow.features.requires_grad and not fast.features.requires_grad
+    assert torch.equal(fast.features, slow.features.detach())
+    assert torch.equal(fast.bias, slow.bias.detach())
+
+
+def _bilinear_brute_force(ll: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """log of the bilinear interpolation of exp(ll), one particle at a time, in float64."""
+    b, h, w = ll.shape
+    out = torch.empty(pos.shape[:2], dtype=torch.float64)
+    for i in range(b):
+        for j in range(pos.shape[1]):
+            r = min(max(float(pos[i, j, 0]), 0.0), h - 1.0)
+            c = min(max(float(pos[i, j, 1]), 0.0), w - 1.0)
+            r0, c0 = math.floor(r), math.floor(c)
+            fr, fc = r - r0, c - c0
+            total = 0.0
+            corners = ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc))
+            for dr, dc, wt in corners:
+                if wt > 0:
+                    total += wt * math.exp(float(ll[i, min(r0 + dr, h - 1), min(c0 + dc, w - 1)]))
+            out[i, j] = math.log(total) if total > 0 else -math.inf
+    return out
+
+
+def test_bilinear_likelihood_matches_a_brute_force_per_particle():
+    from tactile_bayes.particle import bilinear_log_likelihood
+
+    g = torch.Generator().manual_seed(0)
+    ll = torch.randn(2, 6, 7, generator=g) * 2
+    ll[0, 2, 3] = -math.inf
+    ll[1, :, 0] = -math.inf  # a whole column impossible
+    pos = torch.rand(2, 60, 2, generator=g) * torch.tensor([7.0, 8.0]) - 0.6
+    pos[:, :10] = pos[:, :10].round()  # on pixel centres (zero-weight corners)
+    pos[:, 10:15, 0] = -0.5  # clamped at the top edge
+    pos[:, 15:20, 1] = 6.4  # clamped at the right edge
+    fast = bilinear_log_likelihood(ll, pos).double()
+    ref = _bilinear_brute_force(ll, pos)
+    assert torch.equal(torch.isneginf(fast), torch.isneginf(ref))
+    finite = torch.isfinite(ref)
+    torch.testing.assert_close(fast[finite], ref[finite], rtol=0, atol=1e-5)
+
+
+def test_particle_filter_fast_paths_keep_the_draws():
+    """All filters resampling at once (one gather) or some of them (row selection): the same particles as
+    the public systematic resampler gives on the resampled filters, with the same generator."""
+    import tactile_bayes as tb
+    from tactile_bayes.observation import GivenLikelihood
+    from tactile_bayes.particle import bilinear_log_likelihood, effective_sample_size, systematic_resample
+
+    b, n = 3, 50
+    for threshold, uniform_first in ((1.0, False), (0.9, True)):
+        g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+        pf = tb.ParticleFilter(
+            GivenLikelihood(), num_particles=n, motion_noise=0.0, ess_threshold=threshold, generator=g1
+        )
+        pf.reset(torch.zeros(b, 8, 8))
+        torch.rand((b, n, 2), generator=g2, dtype=torch.float64)  # the prior's draw
+        ll = torch.randn(b, 8, 8, generator=torch.Generator().manual_seed(1))
+        if uniform_first:
+            ll[0] = 0.0  # filter 0 keeps uniform weights: it does not resample
+        pos0 = pf.positions.clone()
+        lw = pf.log_weights + bilinear_log_likelihood(ll, pos0)
+        lw = lw - torch.logsumexp(lw, dim=1)[:, None]
+        pf.update(ll, torch.zeros(b, dtype=torch.long))
+        need = effective_sample_size(lw) < threshold * n
+        assert need.all() != uniform_first
+        rows = need.nonzero().flatten()
+        expected = pos0.clone()
+        idx = systematic_resample(lw[rows], generator=g2)
+        expected[rows] = pos0[rows].gather(1, idx[..., None].expand(-1, -1, 2))
+        assert torch.equal(pf.positions, expected)
+        assert pf.num_resamples.tolist() == need.long().tolist()
+        assert torch.equal(pf.log_weights[rows], torch.full((len(rows), n), -math.log(n)))

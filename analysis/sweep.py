@@ -1,0 +1,444 @@
+"""Run the training and evaluation jobs behind the paper's tables and figures, resumably.
+
+    python -m analysis.sweep --agents ppo-belief ppo-gru --tasks localization --seeds 1 2 3 \\
+        --scenes uncluttered cluttered mesh --total-timesteps 200000 --episodes 10000
+    python -m analysis.sweep ... --backend local --workers 2       # two jobs at a time on this machine
+    python -m analysis.sweep ... --backend ray --address auto      # on a running Ray cluster
+
+Jobs. One *train* job per (agent, task, seed) runs the agent's file (``agents/<agent>.py``) on
+uncluttered scenes (the paper's protocol) into ``train/<agent>/<task>/s<seed>/``; one *eval* job per
+(agent, task, seed, scene, noise level) runs ``analysis.evaluate`` on that run's exported policy (or,
+with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief`` has no
+weights, so it has no train job and one eval job per cell. Every eval job uses the same evaluation
+seed (``--eval-seed``, default above every 31-bit training-episode seed, so never a training seed).
+Policies are trained noise-free; the noise levels of ``--transition-noise`` / ``--observation-noise``
+are applied at evaluation only.
+
+Idempotent and resumable. A job is finished when its artefact exists and loads: for a train job the
+final exported policy (``policy/config.json`` with ``"final": true`` whose weights match their
+SHA-256) and the training curve ``curve.json``; for an eval job its JSON. Finished jobs are skipped,
+and so is a train job whose curve and evaluations are all there (its weights need not be committed); a
+killed train job is restarted with ``--resume checkpoint.pt`` and continues the same curve. A failed
+job stops the sweep (its log is named); run the same command again to go on.
+
+Results tree (read by ``paper_figures/make_all.py``)::
+
+    <results>/train/<agent>/<task>/s<seed>/{policy/, curve.json, checkpoint.pt, events.out.tfevents.*}
+    <results>/eval/<agent>/<task>/<policy>/<scene>_tn<n_t>_on<sigma>.json     policy: s<seed>|shipped|random
+    <results>/logs/<job>.log
+
+``checkpoint.pt`` and the TensorBoard events are large and not meant to be committed; ``curve.json``
+holds what the figures need (evaluation success against environment steps and wall-clock).
+
+Backends. ``local`` runs the jobs one after another, or ``--workers N`` at a time (each job is its own
+process); ``ray`` submits each job as a Ray task (``ray.init(address=...)``), train jobs before the
+evaluations that need them. On a multi-node cluster every node needs this package installed and
+``--results`` on a filesystem all nodes share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from analysis.evaluate import AGENTS, TASK_IDS
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ("uncluttered", "cluttered", "mesh")
+EVAL_SEED = 3_000_000_000  # training episodes are seeded below 2**31 (agents.ppo_belief.episode_seed)
+AGENT_FILES = {
+    "ppo-belief": "agents/ppo_belief.py",
+    "ppo-predict": "agents/ppo_predict.py",
+    "ppo-gru": "agents/ppo_gru.py",
+}
+JOB_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+
+
+def noise_tag(x: float) -> str:
+    return f"{float(x):g}"
+
+
+@dataclass(frozen=True)
+class Job:
+    kind: str  # "train" or "eval"
+    agent: str
+    task: str
+    seed: int | None = None  # the training seed; None: the shipped policy (or random-belief)
+    scene: str = "uncluttered"
+    transition_noise: float = 0.0
+    observation_noise: float = 0.0
+
+    @property
+    def policy_tag(self) -> str:
+        if self.agent == "random-belief":
+            return "random"
+        return "shipped" if self.seed is None else f"s{self.seed}"
+
+    @property
+    def name(self) -> str:
+        if self.kind == "train":
+            return f"train-{self.agent}-{self.task}-s{self.seed}"
+        return (
+            f"eval-{self.agent}-{self.task}-{self.policy_tag}-{self.scene}"
+            f"-tn{noise_tag(self.transition_noise)}-on{noise_tag(self.observation_noise)}"
+        )
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What every job of one sweep shares: the training budget and the evaluation size."""
+
+    total_timesteps: int = 200_000
+    num_envs: int = 8
+    num_steps: int = 64
+    eval_every: int = 25
+    eval_episodes: int = 64
+    final_eval_episodes: int = 200
+    episodes: int = 10_000
+    eval_seed: int = EVAL_SEED
+    eval_num_envs: int = 8
+
+
+def train_dir(results: Path, agent: str, task: str, seed: int) -> Path:
+    return Path(results) / "train" / agent / task / f"s{seed}"
+
+
+def eval_path(results: Path, job: Job) -> Path:
+    name = f"{job.scene}_tn{noise_tag(job.transition_noise)}_on{noise_tag(job.observation_noise)}.json"
+    return Path(results) / "eval" / job.agent / job.task / job.policy_tag / name
+
+
+def build_jobs(
+    agents,
+    tasks,
+    seeds,
+    scenes=("uncluttered",),
+    transition_noises=(0.0,),
+    observation_noises=(0.0,),
+    source: str = "trained",
+) -> list[Job]:
+    """Train jobs (for ``source="trained"``) followed by eval jobs, in a fixed order, without duplicates.
+
+    Noise levels are evaluated one at a time (the other at 0), on uncluttered scenes only, as in the
+    paper's Table III; the drawer task has no scene presets, so it is evaluated on its own scene only."""
+    for a in agents:
+        if a not in AGENTS:
+            raise ValueError(f"agents: unknown agent {a!r}; expected some of {list(AGENTS)}")
+    for t in tasks:
+        if t not in TASK_IDS:
+            raise ValueError(f"tasks: unknown task {t!r}; expected some of {list(TASK_IDS)}")
+    for s in scenes:
+        if s not in SCENES:
+            raise ValueError(f"scenes: unknown scene {s!r}; expected some of {list(SCENES)}")
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+            raise ValueError(f"seeds: expected integers >= 0, got {s!r}")
+    if source not in ("trained", "shipped"):
+        raise ValueError(f"source: expected 'trained' or 'shipped', got {source!r}")
+    for flag, levels, hi in (
+        ("transition_noises", transition_noises, 1.0),
+        ("observation_noises", observation_noises, float("inf")),
+    ):
+        for x in levels:
+            if not 0.0 <= float(x) <= hi:
+                raise ValueError(f"{flag}: expected values in [0, {hi}], got {x!r}")
+    conditions = [(s, 0.0, 0.0) for s in scenes]
+    conditions += [("uncluttered", float(x), 0.0) for x in transition_noises if x]
+    conditions += [("uncluttered", 0.0, float(x)) for x in observation_noises if x]
+    trains, evals = [], []
+    for agent in agents:
+        for task in tasks:
+            if agent == "random-belief":
+                policy_seeds = [None]
+            elif source == "shipped":
+                policy_seeds = [None]
+            else:
+                policy_seeds = list(seeds)
+                trains += [Job("train", agent, task, s) for s in policy_seeds]
+            for s in policy_seeds:
+                for scene, tn, on in conditions:
+                    if task == "drawer" and scene != "uncluttered":
+                        continue
+                    evals.append(Job("eval", agent, task, s, scene, tn, on))
+    return list(dict.fromkeys(trains + evals))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Is a job finished?
+
+
+def final_policy_ok(policy_dir: Path) -> bool:
+    """The exported policy exists, its weights match their checksum, and it is the final one."""
+    from agents.ppo_belief import read_policy_files
+
+    if not (policy_dir / "config.json").is_file():
+        return False
+    try:
+        config, _ = read_policy_files(policy_dir)
+    except (OSError, ValueError, KeyError):
+        return False
+    return bool(config.get("final"))
+
+
+def load_json(path: Path) -> dict | None:
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def is_done(job: Job, results: Path) -> bool:
+    if job.kind == "train":
+        d = train_dir(results, job.agent, job.task, job.seed)
+        curve = load_json(d / "curve.json")
+        return final_policy_ok(d / "policy") and curve is not None and "step" in curve
+    data = load_json(eval_path(results, job))
+    return data is not None and "mean_reward" in data
+
+
+def to_run(jobs: list[Job], results: Path) -> list[Job]:
+    """The jobs still to run. A train job whose curve is there and whose evaluations in ``jobs`` are all
+    finished is not needed either, so a clone with the curves and JSONs but not the weights retrains
+    nothing."""
+
+    def served(t: Job) -> bool:
+        curve = load_json(train_dir(results, t.agent, t.task, t.seed) / "curve.json")
+        deps = [
+            j for j in jobs if j.kind == "eval" and (j.agent, j.task, j.seed) == (t.agent, t.task, t.seed)
+        ]
+        return curve is not None and "step" in curve and all(is_done(j, results) for j in deps)
+
+    return [j for j in jobs if not is_done(j, results) and not (j.kind == "train" and served(j))]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Training curves from TensorBoard
+
+
+def read_curve(run_dir: Path, tag: str = "eval/success") -> dict:
+    """``{"step", "wall_s", "value"}`` of one scalar over a run's TensorBoard event files.
+
+    Each resumed session writes its own events file; wall-clock counts each session from its first
+    event and adds the sessions up, so pauses between sessions do not count. A later session replaces
+    the earlier sessions' points at or after its first step (TensorBoard's purge on resume)."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    points: dict[int, tuple[float, float]] = {}
+    offset = 0.0
+    sessions = []
+    for f in sorted(Path(run_dir).glob("events.out.tfevents.*")):
+        events = [e for e in EventFileLoader(str(f)).Load() if e.HasField("summary")]
+        if events:
+            sessions.append(events)
+    sessions.sort(key=lambda ev: ev[0].wall_time)
+    for events in sessions:
+        t0 = events[0].wall_time
+        first_step = min(e.step for e in events)
+        points = {s: p for s, p in points.items() if s < first_step}
+        end = 0.0
+        for e in events:
+            end = max(end, e.wall_time - t0)
+            for v in e.summary.value:
+                if v.tag == tag:
+                    value = v.simple_value if v.HasField("simple_value") else float(v.tensor.float_val[0])
+                    points[int(e.step)] = (offset + e.wall_time - t0, float(value))
+        offset += end
+    steps = sorted(points)
+    return {
+        "tag": tag,
+        "step": steps,
+        "wall_s": [round(points[s][0], 3) for s in steps],
+        "value": [points[s][1] for s in steps],
+    }
+
+
+def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
+    from analysis.evaluate import write_json_atomic
+
+    curve = {"agent": agent, "task": task, "seed": seed, **read_curve(run_dir)}
+    write_json_atomic(Path(run_dir) / "curve.json", curve)
+    return curve
+
+
+# ---------------------------------------------------------------------------------------------------
+# Running one job
+
+
+def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
+    py = sys.executable
+    if job.kind == "train":
+        d = train_dir(results, job.agent, job.task, job.seed)
+        ckpt = d / "checkpoint.pt"
+        cmd = [py, str(ROOT / AGENT_FILES[job.agent]), "--no-progress"]
+        if ckpt.is_file():
+            return cmd + ["--resume", str(ckpt)]
+        return cmd + [
+            "--task", job.task, "--seed", str(job.seed), "--output-dir", str(d),
+            "--total-timesteps", str(budget.total_timesteps), "--num-envs", str(budget.num_envs),
+            "--num-steps", str(budget.num_steps), "--eval-every", str(budget.eval_every),
+            "--eval-episodes", str(budget.eval_episodes),
+            "--final-eval-episodes", str(budget.final_eval_episodes),
+        ]  # fmt: skip
+    cmd = [
+        py, "-m", "analysis.evaluate", "--agent", job.agent, "--task", job.task, "--scene", job.scene,
+        "--episodes", str(budget.episodes), "--seed", str(budget.eval_seed),
+        "--transition-noise", str(job.transition_noise), "--observation-noise", str(job.observation_noise),
+        "--num-envs", str(budget.eval_num_envs), "--no-progress", "--json", str(eval_path(results, job)),
+    ]  # fmt: skip
+    if job.seed is not None and job.agent != "random-belief":  # a policy this sweep trained
+        cmd += ["--checkpoint", str(train_dir(results, job.agent, job.task, job.seed) / "policy")]
+    return cmd
+
+
+def run_job(job: Job, results: str | os.PathLike, budget: Budget) -> str:
+    """Run one job to completion (unless already finished); returns "skipped" or "done".
+
+    Raises ``RuntimeError`` naming the job and its log when the job's process fails."""
+    results = Path(results)
+    if is_done(job, results):
+        return "skipped"
+    log = results / "logs" / f"{job.name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    d = train_dir(results, job.agent, job.task, job.seed) if job.kind == "train" else None
+    if d is not None:
+        d.mkdir(parents=True, exist_ok=True)
+    if d is None or not final_policy_ok(d / "policy"):  # else the finished run only lacks its curve
+        env = {
+            **os.environ,
+            **JOB_ENV,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        }
+        with open(log, "a") as fh:
+            proc = subprocess.run(job_command(job, results, budget), cwd=ROOT, env=env, stdout=fh,
+                                  stderr=subprocess.STDOUT)  # fmt: skip
+        if proc.returncode != 0:
+            raise RuntimeError(f"{job.name} failed (exit {proc.returncode}); see {log}")
+    if d is not None:
+        write_curve(d, job.agent, job.task, job.seed)
+    if not is_done(job, results):
+        raise RuntimeError(f"{job.name} ended without a loadable artefact; see {log}")
+    return "done"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Backends
+
+
+def run_local(
+    jobs: list[Job], results: Path, budget: Budget, workers: int = 1, progress: bool = True
+) -> dict:
+    from tqdm.auto import tqdm
+
+    pending = to_run(jobs, results)
+    status = {j.name: "skipped" for j in jobs if j not in pending}
+    with tqdm(total=len(pending), unit="job", desc="sweep", disable=not progress, dynamic_ncols=True) as bar:
+        for phase in ("train", "eval"):  # evaluations need their trained policies
+            todo = [j for j in pending if j.kind == phase]
+            with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+                for job, st in zip(todo, pool.map(lambda j: run_job(j, results, budget), todo), strict=True):
+                    status[job.name] = st
+                    bar.set_postfix_str(job.name, refresh=False)
+                    bar.update(1)
+    return status
+
+
+def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None = None,
+            progress: bool = True, init_kwargs: dict | None = None) -> dict:  # fmt: skip
+    try:
+        import ray
+    except ImportError as err:
+        raise RuntimeError('--backend ray needs Ray: pip install -e ".[ray]"') from err
+    from tqdm.auto import tqdm
+
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, **(init_kwargs or {}))
+    remote = ray.remote(num_cpus=1)(run_job)
+    todo = to_run(jobs, results)
+    status = {j.name: "skipped" for j in jobs if j not in todo}
+    try:
+        with tqdm(total=len(todo), unit="job", desc="sweep (ray)", disable=not progress) as bar:
+            for phase in ("train", "eval"):  # evaluations need their trained policies
+                refs = {remote.remote(j, str(results), budget): j for j in todo if j.kind == phase}
+                pending = list(refs)
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    job = refs[ready[0]]
+                    status[job.name] = ray.get(ready[0])
+                    bar.set_postfix_str(job.name, refresh=False)
+                    bar.update(1)
+    finally:
+        if started:
+            ray.shutdown()
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m analysis.sweep",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("--agents", nargs="+", required=True, choices=AGENTS)
+    ap.add_argument("--tasks", nargs="+", required=True, choices=tuple(TASK_IDS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[1], help="training seeds")
+    ap.add_argument("--scenes", nargs="+", default=["uncluttered"], choices=SCENES)
+    ap.add_argument("--transition-noise", nargs="*", type=float, default=[], help="extra n_t levels")
+    ap.add_argument("--observation-noise", nargs="*", type=float, default=[], help="extra sigma levels")
+    ap.add_argument(
+        "--source",
+        default="trained",
+        choices=("trained", "shipped"),
+        help="evaluate the policies this sweep trains, or the shipped ones (no training)",
+    )
+    ap.add_argument("--backend", default="local", choices=("local", "ray"))
+    ap.add_argument("--address", default=None, help="Ray cluster address (e.g. auto, ray://host:10001)")
+    ap.add_argument("--workers", type=int, default=1, help="local backend: jobs at a time")
+    ap.add_argument("--results", type=Path, default=ROOT / "results" / "sweep")
+    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--dry-run", action="store_true", help="list the jobs and whether each is finished")
+    defaults = Budget()
+    for field in ("total_timesteps", "num_envs", "num_steps", "eval_every", "eval_episodes",
+                  "final_eval_episodes", "episodes", "eval_seed", "eval_num_envs"):  # fmt: skip
+        ap.add_argument(f"--{field.replace('_', '-')}", type=int, default=getattr(defaults, field))
+    return ap
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    a.results = a.results.resolve()  # Ray workers do not share the driver's working directory
+    budget = Budget(**{k: getattr(a, k) for k in Budget.__dataclass_fields__})
+    for k, v in vars(budget).items():
+        if v < (0 if k == "eval_seed" else 1):
+            ap.error(f"--{k.replace('_', '-')}: expected an integer >= 1, got {v}")
+    if a.workers < 1:
+        ap.error(f"--workers: expected an integer >= 1, got {a.workers}")
+    try:
+        jobs = build_jobs(a.agents, a.tasks, a.seeds, a.scenes, a.transition_noise, a.observation_noise,
+                          a.source)  # fmt: skip
+    except ValueError as err:
+        ap.error(str(err))
+    if a.dry_run:
+        todo = to_run(jobs, a.results)
+        for j in jobs:
+            print(f"{'todo' if j in todo else 'done'}  {j.name}")
+        return {}
+    if a.backend == "ray":
+        status = run_ray(jobs, a.results, budget, a.address, progress=not a.no_progress)
+    else:
+        status = run_local(jobs, a.results, budget, a.workers, progress=not a.no_progress)
+    counts = {s: list(status.values()).count(s) for s in ("done", "skipped")}
+    print(f"sweep: {counts['done']} jobs run, {counts['skipped']} already finished; results in {a.results}")
+    return status
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,567 @@
+"""Regenerate the paper's tables and figures from the results tree of ``analysis.sweep``.
+
+    python paper_figures/make_all.py                 # from the committed results (a few minutes at most)
+    python paper_figures/make_all.py --run           # first run the missing jobs through the sweep
+    python paper_figures/make_all.py --run --sweep-args="--total-timesteps 100000 --episodes 2000"
+    python paper_figures/make_all.py --run --sweep-args="--dry-run"   # list the plan's jobs, run none
+
+Writes into ``paper_figures/``:
+
+* ``table1.md`` (active localisation), ``table2.md`` (navigation, with mean episode lengths),
+  ``table3.md`` (PPO-Belief under transition and observation noise), ``table_drawer.md`` (opening
+  rates): the paper's number beside ours in every cell, mean episodic reward x 100 +- standard error.
+  A cell with no result says "not run".
+* ``fig3_training.png``: evaluation success against environment steps and against wall-clock, per agent
+  and task (mean over training seeds, 95 % bootstrap band over seeds), and the final success as the
+  interquartile mean with stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds.
+* ``fig4_belief_sequence.png``: one PPO-Belief episode per task (localisation, navigation), the belief
+  over the depth image at each step, the true and estimated pixels and the trajectory.
+* ``SUMMARY.md``: what was found, the paper's claimed orderings checked against our standard errors.
+
+Where a cell holds several training seeds, ours is the mean of the seeds' means and its standard
+error ``sqrt(sum se_i^2) / k`` (the episodes' sampling error of that mean for these k policies).
+Policies trained by the sweep are preferred; the shipped ones are used where no seed was trained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+import warnings
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as `python paper_figures/make_all.py`
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from analysis import sweep  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+AGENT_LABELS = {
+    "ppo-belief": "PPO-Belief",
+    "ppo-predict": "PPO-Predict",
+    "ppo-gru": "PPO-GRU",
+    "random-belief": "Random-Belief",
+}
+COLORS = {"ppo-belief": "C0", "ppo-predict": "C1", "ppo-gru": "C2", "random-belief": "0.5"}
+SCENES = sweep.SCENES
+TRANSITION_NOISES = (0.01, 0.05, 0.1, 0.2)
+OBSERVATION_NOISES = (0.05, 0.1, 0.2, 0.5)
+
+# The paper's values, (mean x 100, s.e.), as read in /work/shared/reference/facts.md.
+PAPER_REWARD = {
+    ("localization", "ppo-belief"): {
+        "uncluttered": (95.13, 0.21),
+        "cluttered": (91.86, 0.27),
+        "mesh": (86.02, 0.34),
+    },
+    ("localization", "ppo-gru"): {
+        "uncluttered": (85.65, 0.35),
+        "cluttered": (80.44, 0.39),
+        "mesh": (76.20, 0.42),
+    },
+    ("navigation", "ppo-belief"): {
+        "uncluttered": (88.95, 0.31),
+        "cluttered": (89.59, 0.30),
+        "mesh": (86.77, 0.33),
+    },
+    ("navigation", "ppo-gru"): {
+        "uncluttered": (76.44, 0.42),
+        "cluttered": (75.23, 0.43),
+        "mesh": (73.81, 0.28),
+    },
+}
+PAPER_LENGTH = {"uncluttered": 9.82, "cluttered": 8.81, "mesh": 10.41}  # PPO-Belief, navigation
+PAPER_NOISE = {
+    ("localization", "tn", 0.01): (93.54, 0.24), ("navigation", "tn", 0.01): (85.57, 0.35),
+    ("localization", "tn", 0.05): (86.93, 0.33), ("navigation", "tn", 0.05): (76.69, 0.42),
+    ("localization", "tn", 0.1): (78.25, 0.41), ("navigation", "tn", 0.1): (64.06, 0.47),
+    ("localization", "tn", 0.2): (60.72, 0.48), ("navigation", "tn", 0.2): (43.49, 0.49),
+    ("localization", "on", 0.05): (94.38, 0.23), ("navigation", "on", 0.05): (86.78, 0.33),
+}  # fmt: skip
+NOT_LEGIBLE = "not legible in the paper"
+
+# The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table.
+PLAN = [
+    ["--agents", *AGENT_LABELS, "--tasks", "localization", "navigation", "--seeds", "1", "2", "3",
+     "--scenes", *SCENES],
+    ["--agents", "ppo-belief", "--tasks", "localization", "navigation", "--seeds", "1",
+     "--transition-noise", *map(str, TRANSITION_NOISES), "--observation-noise", *map(str, OBSERVATION_NOISES)],
+    ["--agents", *AGENT_LABELS, "--tasks", "drawer", "--seeds", "1", "2", "3"],
+]  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------------
+# Reading the results tree
+
+
+def load_evals(results: Path) -> list[dict]:
+    """Every evaluation JSON of the tree, with ``policy`` (its directory: s<seed>, shipped, random)."""
+    out = []
+    for p in sorted(Path(results).glob("eval/*/*/*/*.json")):
+        data = sweep.load_json(p)
+        if data is not None and "mean_reward" in data:
+            out.append({**data, "policy": p.parent.name})
+    return out
+
+
+def cell(evals, agent, task, scene="uncluttered", tn=0.0, on=0.0, key="mean_reward"):
+    """``(mean, se, n_episodes, k_policies)`` of one table cell, or None when nothing was run."""
+    se_key = {"mean_reward": "reward_se", "mean_length": "length_se", "success_rate": None}[key]
+    rows = [
+        e for e in evals
+        if (e["agent"], e["task"], e["scene"]) == (agent, task, scene)
+        and math.isclose(e["transition_noise"], tn) and math.isclose(e["observation_noise"], on)
+    ]  # fmt: skip
+    seeded = [e for e in rows if e["policy"][1:].isdigit()]  # s<seed>: trained by the sweep
+    rows = seeded or rows
+    if not rows:
+        return None
+    means = [float(e[key]) for e in rows]
+    if se_key is None:  # a rate: binomial standard error
+        ses = [math.sqrt(m * (1 - m) / e["episodes"]) if e["episodes"] > 1 else None
+               for m, e in zip(means, rows, strict=True)]  # fmt: skip
+    else:
+        ses = [e.get(se_key) for e in rows]
+    k = len(rows)
+    se = None if any(s is None for s in ses) else math.sqrt(sum(s * s for s in ses)) / k
+    return float(np.mean(means)), se, sum(int(e["episodes"]) for e in rows), k
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def fmt(value_se, digits=2) -> str:
+    if value_se is None:
+        return "—"
+    m, se = value_se[0], value_se[1]
+    return f"{m:.{digits}f}" if se is None else f"{m:.{digits}f} ± {se:.{digits}f}"
+
+
+def fmt_ours(c, digits=2) -> str:
+    if c is None:
+        return "not run"
+    m, se, n, k = c
+    extra = f"n={n}" + (f", {k} seeds" if k > 1 else "")
+    return f"{fmt((m, se), digits)} ({extra})"
+
+
+# ---------------------------------------------------------------------------------------------------
+# Tables
+
+
+def md_table(header, rows) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def reward_table(evals, task: str, title: str) -> str:
+    header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
+    rows = []
+    for agent, label in AGENT_LABELS.items():
+        paper = PAPER_REWARD.get((task, agent), {})
+        row = [label]
+        for s in SCENES:
+            row += [
+                fmt(paper.get(s)) if paper else "— (not tabulated)",
+                fmt_ours(cell(evals, agent, task, s)),
+            ]
+        rows.append(row)
+    text = (
+        f"# {title}\n\nMean episodic reward x 100 ± standard error; trained on uncluttered scenes only.\n\n"
+    )
+    return text + md_table(header, rows)
+
+
+def table1(evals) -> str:
+    return reward_table(evals, "localization", "Table I: active localisation")
+
+
+def table2(evals) -> str:
+    text = reward_table(evals, "navigation", "Table II: navigation")
+    header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
+    rows = []
+    for agent, label in AGENT_LABELS.items():
+        row = [label]
+        for s in SCENES:
+            paper = f"{PAPER_LENGTH[s]:.2f}" if agent == "ppo-belief" else "— (not tabulated)"
+            row += [paper, fmt_ours(cell(evals, agent, "navigation", s, key="mean_length"))]
+        rows.append(row)
+    return text + "\n## Mean episode length (actions)\n\n" + md_table(header, rows)
+
+
+def table3(evals) -> str:
+    header = [
+        "noise",
+        "localisation (paper)",
+        "localisation (ours)",
+        "navigation (paper)",
+        "navigation (ours)",
+    ]
+    rows = []
+    for kind, levels, label in (("tn", TRANSITION_NOISES, "n_t"), ("on", OBSERVATION_NOISES, "sigma")):
+        for x in levels:
+            tn, on = (x, 0.0) if kind == "tn" else (0.0, x)
+            row = [f"{label} = {x:g}"]
+            for task in ("localization", "navigation"):
+                paper = PAPER_NOISE.get((task, kind, x))
+                ours = cell(evals, "ppo-belief", task, "uncluttered", tn, on)
+                row += [fmt(paper) if paper else NOT_LEGIBLE, fmt_ours(ours)]
+            rows.append(row)
+    return (
+        "# Table III: PPO-Belief under noise\n\n"
+        "Mean episodic reward x 100 ± standard error on uncluttered scenes. The policy and the filter were "
+        "trained without noise and only evaluated under it: the table measures robustness to noise the "
+        "agent never saw.\n\n" + md_table(header, rows)
+    )
+
+
+def table_drawer(evals) -> str:
+    rows, kinds = [], set()
+    for agent, label in AGENT_LABELS.items():
+        c = cell(evals, agent, "drawer", key="success_rate")
+        rows.append([label, fmt_ours(c, 3)])
+        for e in evals:
+            if e["agent"] == agent and e["task"] == "drawer":
+                kinds |= set(e.get("success_by_handle", {}))
+    text = "# Drawer opening\n\nOpening rate ± binomial standard error (the paper gives no drawer table).\n\n"
+    text += md_table(["agent", "opening rate (ours)"], rows)
+    if not kinds:
+        return text + (
+            "\nPer handle type: not available: the evaluation JSONs have no `success_by_handle` breakdown.\n"
+        )
+    header = ["agent"] + sorted(kinds)
+    hrows = []
+    for agent, label in AGENT_LABELS.items():
+        per = [e.get("success_by_handle", {}) for e in evals if e["agent"] == agent and e["task"] == "drawer"]
+        row = [label]
+        for kind in sorted(kinds):
+            n = sum(p[kind]["episodes"] for p in per if kind in p)
+            hits = sum(p[kind]["success_rate"] * p[kind]["episodes"] for p in per if kind in p)
+            p = hits / n if n else 0.0
+            row.append("not run" if n == 0 else f"{p:.3f} ± {math.sqrt(p * (1 - p) / n):.3f} (n={n})")
+        hrows.append(row)
+    return text + "\n## Per handle type\n\n" + md_table(header, hrows)
+
+
+def orderings(evals) -> list[str]:
+    """The paper's claims Belief > Predict, > GRU, > Random, checked cell by cell at 2 standard errors."""
+    lines = []
+    for task in ("localization", "navigation"):
+        for scene in SCENES:
+            b = cell(evals, "ppo-belief", task, scene)
+            for other in ("ppo-predict", "ppo-gru", "random-belief"):
+                o = cell(evals, other, task, scene)
+                if b is None or o is None or b[1] is None or o[1] is None:
+                    continue
+                d, se = b[0] - o[0], math.hypot(b[1], o[1])
+                verdict = "holds" if d > 2 * se else ("reversed" if d < -2 * se else "not resolved")
+                lines.append(
+                    f"- {task}, {scene}: PPO-Belief − {AGENT_LABELS[other]} = {d:+.2f} ± {se:.2f}: "
+                    f"the ordering {verdict} at 2 s.e."
+                )
+    return lines
+
+
+# ---------------------------------------------------------------------------------------------------
+# Fig. 3: training curves
+
+
+def load_curves(results: Path, extra_runs=()) -> list[dict]:
+    curves = [c for p in sorted(Path(results).glob("train/*/*/s*/curve.json")) if (c := sweep.load_json(p))]
+    for run in extra_runs:  # a training run outside the tree: agent, task and seed from its policy config
+        config = sweep.load_json(Path(run) / "policy" / "config.json")
+        if config is None:
+            raise FileNotFoundError(f"--extra-runs: {run} has no policy/config.json")
+        seed = config.get("seed", config.get("args", {}).get("seed"))
+        curves.append(
+            {"agent": config["agent"], "task": config["task"], "seed": seed, **sweep.read_curve(run)}
+        )
+    unique = {(c["agent"], c["task"], c["seed"]): c for c in curves if c.get("step")}  # extra runs win
+    return list(unique.values())
+
+
+def mean_band(xs, ys, rng, reps: int = 2000):
+    """Mean over seeds of curves ``ys[i](xs[i])`` on a common grid, with a 95 % bootstrap band over seeds."""
+    hi = min(x[-1] for x in xs)
+    grid = np.unique(np.concatenate([np.asarray(x, float) for x in xs]))
+    grid = grid[grid <= hi]
+    Y = np.stack([np.interp(grid, x, y) for x, y in zip(xs, ys, strict=True)])
+    mean = Y.mean(0)
+    if len(Y) < 2:
+        return grid, mean, None
+    idx = rng.integers(0, len(Y), size=(reps, len(Y)))
+    boots = Y[idx].mean(1)
+    return grid, mean, np.percentile(boots, [2.5, 97.5], axis=0)
+
+
+def iqm_estimates(curves) -> dict:
+    """``{(agent, task): (iqm, lo, hi, n_seeds)}`` of the final evaluation success, for >= 2 seeds; the
+    key ``(agent, "all")`` aggregates the tasks over the seeds they share (stratified over tasks)."""
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as err:
+        raise RuntimeError('Fig. 3\'s IQM needs rliable: pip install -e ".[figures]"') from err
+
+    final = {}
+    for c in curves:
+        final.setdefault(c["agent"], {}).setdefault(c["task"], {})[c["seed"]] = c["value"][-1]
+    scores = {}
+    for agent, tasks in final.items():
+        for task, by_seed in tasks.items():
+            if len(by_seed) >= 2:
+                scores[(agent, task)] = np.array([by_seed[s] for s in sorted(by_seed)], float)[:, None]
+        common = set.intersection(*(set(v) for v in tasks.values()))
+        if len(tasks) >= 2 and len(common) >= 2:
+            scores[(agent, "all")] = np.array([[tasks[t][s] for t in sorted(tasks)] for s in sorted(common)])
+    out = {}
+    for key, matrix in scores.items():
+        with warnings.catch_warnings():  # arch warns about the RandomState that rliable hands it
+            warnings.simplefilter("ignore", FutureWarning)
+            point, interval = rly.get_interval_estimates(
+                {"x": matrix}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000,
+                random_state=np.random.RandomState(0),
+            )  # fmt: skip
+        out[key] = (float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]), len(matrix))
+    return out
+
+
+def fig3(curves, path: Path, iqm: dict) -> None:
+    import matplotlib.pyplot as plt
+
+    tasks = list(sweep.TASK_IDS)
+    fig, axes = plt.subplots(len(tasks), 3, figsize=(13, 3.2 * len(tasks)), squeeze=False)
+    rng = np.random.default_rng(0)
+    for r, task in enumerate(tasks):
+        ax_s, ax_w, ax_f = axes[r]
+        ours = [c for c in curves if c["task"] == task]
+        if not ours:
+            for ax in axes[r]:
+                ax.text(0.5, 0.5, f"{task}: not run", ha="center", va="center", transform=ax.transAxes)
+                ax.set_xticks([])
+                ax.set_yticks([])
+            continue
+        agents = [a for a in AGENT_LABELS if any(c["agent"] == a for c in ours)]
+        for agent in agents:
+            runs = [c for c in ours if c["agent"] == agent]
+            for ax, xkey in ((ax_s, "step"), (ax_w, "wall_s")):
+                scale = 1.0 if xkey == "step" else 1 / 60
+                grid, mean, band = mean_band([np.asarray(c[xkey]) * scale for c in runs],
+                                             [c["value"] for c in runs], rng)  # fmt: skip
+                ax.plot(
+                    grid,
+                    mean,
+                    color=COLORS[agent],
+                    label=f"{AGENT_LABELS[agent]} ({plural(len(runs), 'seed')})",
+                )
+                if band is not None:
+                    ax.fill_between(grid, band[0], band[1], color=COLORS[agent], alpha=0.25, lw=0)
+        ax_s.set_xlabel("environment steps")
+        ax_w.set_xlabel("wall-clock (min)")
+        for ax in (ax_s, ax_w):
+            ax.set_ylabel(f"{task}: eval success")
+            ax.set_ylim(-0.02, 1.02)
+        ax_s.legend(fontsize=7, loc="lower right")
+        rows = [(a, iqm[(a, task)]) for a in agents if (a, task) in iqm]
+        if rows:
+            for i, (a, (m, lo, hi, _)) in enumerate(rows):
+                ax_f.errorbar(m, i, xerr=[[m - lo], [hi - m]], fmt="o", color=COLORS[a], capsize=3)
+            ax_f.set_yticks(
+                range(len(rows)), [f"{AGENT_LABELS[a]} ({plural(v[3], 'seed')})" for a, v in rows], fontsize=8
+            )
+            ax_f.set_xlabel("final success: IQM, 95 % stratified-bootstrap CI")
+            ax_f.set_xlim(-0.02, 1.02)
+        else:
+            ax_f.text(0.5, 0.5, "IQM needs >= 2 seeds", ha="center", va="center", transform=ax_f.transAxes)
+            ax_f.set_xticks([])
+            ax_f.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Fig. 4: one PPO-Belief episode per task
+
+
+def record_episode(policy, task: str, seed: int) -> dict:
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the environments)
+
+    env = gym.make(sweep.TASK_IDS[task], scene="uncluttered")
+    obs, info = env.reset(seed=seed)
+    policy.reset(1)
+    beliefs, pixels, estimates = [obs["belief"]], [info["pixel"]], [info["estimate"]]
+    first, done = True, False
+    while not done:
+        a = policy.act(obs, episode_start=np.array([first]))  # every agent's act takes it; the GRU needs it
+        first = False
+        obs, _, term, trunc, info = env.step(int(np.asarray(a).reshape(())))
+        done = term or trunc
+        beliefs.append(obs["belief"])
+        pixels.append(info["pixel"])
+        estimates.append(info["estimate"])
+    env.close()
+    return {
+        "depth": obs["depth"],
+        "beliefs": np.array(beliefs),
+        "pixels": np.array(pixels),
+        "estimates": np.array(estimates),
+        "goal": info.get("goal"),
+        "success": bool(info["is_success"]),
+    }
+
+
+def fig4(episodes: dict, path: Path, max_frames: int = 8) -> None:
+    import matplotlib.pyplot as plt
+
+    from tactile_bayes.plotting import plot_belief
+
+    fig, axes = plt.subplots(len(episodes), max_frames, figsize=(2.2 * max_frames, 2.5 * len(episodes)),
+                             squeeze=False)  # fmt: skip
+    for r, (task, ep) in enumerate(episodes.items()):
+        t = len(ep["beliefs"])
+        shown = np.unique(np.linspace(0, t - 1, min(t, max_frames)).round().astype(int))
+        for ax in axes[r]:
+            ax.axis("off")
+        for ax, i in zip(axes[r], shown, strict=False):  # fewer frames than axes
+            ax.axis("on")
+            plot_belief(
+                ep["beliefs"][i], ep["depth"], ep["pixels"][i], ep["estimates"][i], ax=ax, title=f"step {i}"
+            )
+            ax.plot(ep["pixels"][: i + 1, 1], ep["pixels"][: i + 1, 0], "-", color="lime", lw=0.8)
+            if ep["goal"] is not None:
+                ax.plot(ep["goal"][1], ep["goal"][0], "*", color="yellow", ms=9)
+        axes[r][0].set_ylabel(f"{task}\n({'success' if ep['success'] else 'failure'})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
+def fig4_policies(results: Path, given: dict) -> dict:
+    """The PPO-Belief policy per task: given, else the shipped one, else the sweep's seed 1; else none."""
+    from agents import pretrained
+
+    out = {}
+    for task in ("localization", "navigation"):
+        trained = sweep.train_dir(results, "ppo-belief", task, 1) / "policy"
+        if given.get(task):
+            out[task] = given[task]
+        elif f"ppo-belief-{task}" in pretrained.available():
+            out[task] = f"ppo-belief-{task}"
+        elif sweep.final_policy_ok(trained):
+            out[task] = str(trained)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def shown_path(path: Path) -> str:  # relative to the repository, so a fresh clone writes the same text
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = None) -> dict:
+    from analysis.evaluate import load_policy
+
+    out.mkdir(parents=True, exist_ok=True)
+    evals = load_evals(results)
+    tables = {
+        "table1.md": table1(evals),
+        "table2.md": table2(evals),
+        "table3.md": table3(evals),
+        "table_drawer.md": table_drawer(evals),
+    }
+    for name, text in tables.items():
+        write_text_atomic(out / name, text)
+    curves = load_curves(results, extra_runs)
+    iqm = iqm_estimates(curves) if curves else {}
+    fig3(curves, out / "fig3_training.png", iqm)
+    policies = fig4_policies(results, fig4_given or {})
+    notes = []
+    if policies:
+        eps = {}
+        for task, name in policies.items():
+            policy = load_policy(name, seed=sweep.EVAL_SEED)
+            if (policy.config.get("agent"), policy.config.get("task")) != ("ppo-belief", task):
+                raise ValueError(
+                    f"Fig. 4, {task}: {name} is a {policy.config.get('agent')} policy for "
+                    f"{policy.config.get('task')}; expected a ppo-belief policy for {task}"
+                )
+            eps[task] = record_episode(policy, task, sweep.EVAL_SEED)
+        fig4(eps, out / "fig4_belief_sequence.png")
+    for task in ("localization", "navigation"):
+        if task in policies:
+            p = Path(policies[task])
+            notes.append(f"- Fig. 4, {task}: policy `{shown_path(p.absolute()) if p.exists() else p}`.")
+        else:
+            notes.append(
+                f"- Fig. 4, {task}: skipped: no trained PPO-Belief policy (none shipped, given or swept)."
+            )
+    summary = [
+        "# Reproduction summary",
+        "",
+        f"Generated by `python paper_figures/make_all.py` from `{shown_path(results)}`: {len(evals)} "
+        f"evaluation files, {len(curves)} training curves.",
+        "",
+        "- [Table I: localisation](table1.md), [Table II: navigation](table2.md), "
+        "[Table III: noise](table3.md), [drawer](table_drawer.md)",
+        "- Fig. 3: `fig3_training.png`" + ("; Fig. 4: `fig4_belief_sequence.png`" if policies else ""),
+        "",
+        "## The paper's orderings (PPO-Belief above the others), by 2 standard errors",
+        "",
+        *(orderings(evals) or ["No cell has both agents evaluated yet."]),
+        "",
+        "## Final evaluation success across training seeds (IQM, 95 % stratified-bootstrap CI, rliable)",
+        "",
+        *([f"- {AGENT_LABELS[a]}, {t}: {m:.3f} [{lo:.3f}, {hi:.3f}] over {n} seeds"
+           for (a, t), (m, lo, hi, n) in sorted(iqm.items())] or ["No agent has >= 2 seeds yet."]),
+        "",
+        *notes,
+        "",
+    ]  # fmt: skip
+    write_text_atomic(out / "SUMMARY.md", "\n".join(summary))
+    return {"tables": tables, "evals": len(evals), "curves": len(curves), "iqm": iqm, "fig4": policies}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(
+        prog="python paper_figures/make_all.py", description=__doc__.split("\n\n")[0]
+    )
+    ap.add_argument("--results", type=Path, default=ROOT / "results" / "sweep")
+    ap.add_argument("--out", type=Path, default=HERE)
+    ap.add_argument(
+        "--run", action="store_true", help="first run the missing jobs of the plan through the sweep"
+    )
+    ap.add_argument(
+        "--sweep-args", default="", help="extra arguments for every sweep call (budgets, backend)"
+    )
+    ap.add_argument("--extra-runs", nargs="*", default=[], help="training run directories to add to Fig. 3")
+    ap.add_argument("--fig4-localization", default=None, help="PPO-Belief policy for Fig. 4 (name or path)")
+    ap.add_argument("--fig4-navigation", default=None, help="PPO-Belief policy for Fig. 4 (name or path)")
+    a = ap.parse_args(argv)
+    if a.run:
+        for plan in PLAN:
+            sweep.main([*plan, "--results", str(a.results), *shlex.split(a.sweep_args)])
+    res = make_all(a.results.resolve(), a.out, a.extra_runs,
+                   {"localization": a.fig4_localization, "navigation": a.fig4_navigation})  # fmt: skip
+    print(f"make_all: {res['evals']} evaluations, {res['curves']} curves -> {a.out}")
+    return res
+
+
+if __name__ == "__main__":
+    main()

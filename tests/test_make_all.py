@@ -1,0 +1,109 @@
+"""paper_figures/make_all.py: the tables against the JSONs they are built from, Fig. 3's statistics, Fig. 4."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from analysis import evaluate, sweep
+from paper_figures import make_all as mk
+
+
+def write_eval(results: Path, agent, task, policy, scene="uncluttered", tn=0.0, on=0.0, **values) -> dict:
+    data = {"agent": agent, "task": task, "scene": scene, "episodes": 100, "seed": sweep.EVAL_SEED,
+            "transition_noise": tn, "observation_noise": on, "success_rate": 0.5, "mean_reward": 50.0,
+            "reward_se": 5.0, "mean_length": 10.0, "length_se": 1.0, "steps_per_s": 1.0, **values}  # fmt: skip
+    seed = int(policy[1:]) if policy[1:].isdigit() else None
+    job = sweep.Job("eval", agent, task, seed, scene, tn, on)
+    evaluate.write_json_atomic(sweep.eval_path(results, job), data)
+    return data
+
+
+def table_row(text: str, label: str) -> list[str]:
+    line = next(ln for ln in text.splitlines() if ln.startswith(f"| {label} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_table1_cells_are_the_evaluation_jsons(tmp_path):
+    results = tmp_path / "sweep"
+    # a real evaluation, written by analysis.evaluate's command line into the tree's layout
+    rnd = sweep.eval_path(results, sweep.Job("eval", "random-belief", "localization", None, "cluttered"))
+    real = evaluate.main(["--agent", "random-belief", "--task", "localization", "--scene", "cluttered",
+                          "--episodes", "6", "--seed", "5", "--num-envs", "2", "--no-progress",
+                          "--json", str(rnd)])  # fmt: skip
+    # two training seeds of one cell, and a shipped policy that the trained seeds take precedence over
+    a = write_eval(
+        results, "ppo-belief", "localization", "s1", mean_reward=90.0, reward_se=0.3, episodes=1000
+    )
+    b = write_eval(
+        results, "ppo-belief", "localization", "s2", mean_reward=80.0, reward_se=0.4, episodes=1000
+    )
+    write_eval(results, "ppo-belief", "localization", "shipped", mean_reward=10.0)
+    write_eval(
+        results, "ppo-gru", "localization", "shipped", scene="mesh", mean_reward=70.25, reward_se=0.125
+    )
+
+    text = mk.table1(mk.load_evals(results))
+    belief = table_row(text, "PPO-Belief")
+    se = math.sqrt(a["reward_se"] ** 2 + b["reward_se"] ** 2) / 2
+    assert belief[1:3] == ["95.13 ± 0.21", f"{85.0:.2f} ± {se:.2f} (n=2000, 2 seeds)"]
+    assert belief[4] == belief[6] == "not run"
+    assert table_row(text, "PPO-GRU")[5:] == ["76.20 ± 0.42", "70.25 ± 0.12 (n=100)"]
+    random_row = table_row(text, "Random-Belief")
+    assert random_row[4] == f"{real['mean_reward']:.2f} ± {real['reward_se']:.2f} (n=6)"
+    assert random_row[3] == "— (not tabulated)"
+    assert table_row(text, "PPO-Predict")[2] == "not run"
+
+    t3 = mk.table3(mk.load_evals(results))
+    assert table_row(t3, "n_t = 0.2")[1:] == ["60.72 ± 0.48", "not run", "43.49 ± 0.49", "not run"]
+    assert table_row(t3, "sigma = 0.5")[1] == mk.NOT_LEGIBLE
+    drawer = mk.table_drawer(mk.load_evals(results))
+    assert "Per handle type: not available" in drawer
+
+
+def test_iqm_is_rliables_interquartile_mean_of_final_success():
+    pytest.importorskip("rliable", reason='rliable is not installed (pip install -e ".[figures]")')
+    finals = [0.2, 0.9, 0.5, 0.6]
+    curves = [{"agent": "ppo-belief", "task": "localization", "seed": s, "step": [10, 20], "wall_s": [1, 2],
+               "value": [0.0, v]} for s, v in enumerate(finals)]  # fmt: skip
+    m, lo, hi, n = mk.iqm_estimates(curves)[("ppo-belief", "localization")]
+    assert n == 4 and m == pytest.approx(np.mean(sorted(finals)[1:3]))  # 4 runs: the middle two
+    assert min(finals) <= lo <= m <= hi <= max(finals)
+    grid, mean, band = mk.mean_band([np.array(c["step"]) for c in curves], [c["value"] for c in curves],
+                                    np.random.default_rng(0))  # fmt: skip
+    assert grid.tolist() == [10, 20] and mean[-1] == pytest.approx(np.mean(finals))
+    assert band[0, -1] <= mean[-1] <= band[1, -1]
+
+
+def test_make_all_writes_every_output_deterministically(tmp_path):
+    from agents import ppo_belief
+
+    results, out = tmp_path / "sweep", tmp_path / "figs"
+    write_eval(results, "ppo-belief", "navigation", "s1", scene="mesh", mean_length=11.5, length_se=0.25)
+    given = {}
+    # real (untrained) PPO-Belief policies, exported as training exports them
+    for task in ("localization", "navigation"):
+        args = ppo_belief.Args(task=task)
+        channels = ppo_belief.input_channels(task)
+        config = ppo_belief.policy_config(args, 4, channels, "max", "ppo-belief")
+        torch.manual_seed(0)
+        given[task] = str(ppo_belief.export_policy(ppo_belief.build_agent(config), config, tmp_path / task))
+    res = mk.make_all(results, out, fig4_given=given)
+    names = ["table1.md", "table2.md", "table3.md", "table_drawer.md", "SUMMARY.md", "fig3_training.png",
+             "fig4_belief_sequence.png"]  # fmt: skip
+    assert all((out / n).is_file() for n in names)
+    lengths = res["tables"]["table2.md"].split("## Mean episode length")[1]
+    assert table_row(lengths, "PPO-Belief")[-2:] == ["10.41", "11.50 ± 0.25 (n=100)"]
+    first = {n: (out / n).read_text() for n in names if n.endswith(".md")}
+    mk.make_all(results, out, fig4_given=given)
+    assert {n: (out / n).read_text() for n in first} == first
+    summary = (out / "SUMMARY.md").read_text()
+    assert "No agent has >= 2 seeds yet." in summary and "Fig. 4, navigation: policy" in summary
+    with pytest.raises(ValueError, match="expected a ppo-belief policy for navigation"):
+        mk.make_all(results, out, fig4_given={"navigation": given["localization"]})
+    assert json.loads(json.dumps(res["fig4"])) == given

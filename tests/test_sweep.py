@@ -1,0 +1,122 @@
+"""analysis.sweep: job lists, the results tree, skipping finished jobs, resuming killed ones, and Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from analysis import sweep
+from analysis.evaluate import load_policy
+
+TINY = sweep.Budget(
+    total_timesteps=128, num_envs=2, num_steps=16, eval_every=2, eval_episodes=4, final_eval_episodes=4,
+    episodes=6, eval_num_envs=2,
+)  # fmt: skip
+ENV = {**os.environ, **sweep.JOB_ENV}
+
+
+def test_build_jobs_orders_trains_first_and_rejects_bad_input():
+    jobs = sweep.build_jobs(
+        ["ppo-belief", "random-belief"], ["localization", "drawer"], [1, 2], ["uncluttered", "mesh"],
+        transition_noises=[0.1], observation_noises=[],
+    )  # fmt: skip
+    kinds = [j.kind for j in jobs]
+    assert kinds == sorted(kinds, key=lambda k: k != "train")  # every train job before every eval job
+    assert [j.name for j in jobs if j.kind == "train"] == [
+        "train-ppo-belief-localization-s1", "train-ppo-belief-localization-s2",
+        "train-ppo-belief-drawer-s1", "train-ppo-belief-drawer-s2",
+    ]  # fmt: skip
+    evals = [j for j in jobs if j.kind == "eval"]
+    # localisation: 2 scenes + 1 noise level, per policy; drawer: its own scene + 1 noise level
+    assert len(evals) == 2 * 3 + 2 * 2 + 3 + 2
+    assert not any(j.task == "drawer" and j.scene == "mesh" for j in evals)
+    assert len({j.name for j in jobs}) == len(jobs)
+    shipped = sweep.build_jobs(["ppo-gru"], ["navigation"], [1, 2, 3], source="shipped")
+    assert [j.name for j in shipped] == ["eval-ppo-gru-navigation-shipped-uncluttered-tn0-on0"]
+    with pytest.raises(ValueError, match="unknown agent 'ppo'"):
+        sweep.build_jobs(["ppo"], ["localization"], [1])
+    with pytest.raises(ValueError, match="transition_noises: expected values in"):
+        sweep.build_jobs(["ppo-belief"], ["localization"], [1], transition_noises=[1.5])
+    with pytest.raises(SystemExit):
+        sweep.main(["--agents", "ppo-belief", "--tasks", "localization", "--episodes", "0"])
+
+
+def test_local_sweep_resumes_a_killed_run_evaluates_and_skips_finished_jobs(tmp_path):
+    results = tmp_path / "sweep"
+    run_dir = sweep.train_dir(results, "ppo-belief", "localization", 1)
+    # a run "killed" after its first checkpoint: a checkpoint and a non-final policy, no curve
+    cmd = sweep.job_command(sweep.Job("train", "ppo-belief", "localization", 1), results, TINY)
+    subprocess.run(cmd + ["--checkpoint-every", "2", "--stop-after-updates", "1"], check=True, env=ENV,
+                   cwd=sweep.ROOT, capture_output=True)  # fmt: skip
+    assert (run_dir / "checkpoint.pt").is_file() and not sweep.final_policy_ok(run_dir / "policy")
+    jobs = sweep.build_jobs(["ppo-belief", "random-belief"], ["localization"], [1])
+    assert not any(sweep.is_done(j, results) for j in jobs)
+
+    status = sweep.run_local(jobs, results, TINY, workers=2, progress=False)
+    assert set(status.values()) == {"done"} and len(status) == 3
+    assert len(list(run_dir.glob("events.out.tfevents.*"))) == 2  # the resumed session wrote its own log
+    curve = json.loads((run_dir / "curve.json").read_text())
+    assert curve["step"] == sorted(curve["step"]) and curve["step"][-1] >= 100  # the whole run, both sessions
+    assert len(curve["wall_s"]) == len(curve["value"]) == len(curve["step"])
+    assert all(0.0 <= v <= 1.0 for v in curve["value"])
+    assert load_policy(str(run_dir / "policy")).config["final"] is True
+
+    ev = json.loads(sweep.eval_path(results, jobs[1]).read_text())
+    assert (ev["agent"], ev["task"], ev["scene"], ev["episodes"], ev["seed"]) == (
+        "ppo-belief", "localization", "uncluttered", 6, sweep.EVAL_SEED,
+    )  # fmt: skip
+    rnd = sweep.eval_path(results, jobs[2])
+    assert rnd.parent.name == "random" and json.loads(rnd.read_text())["agent"] == "random-belief"
+
+    mtimes = {p: p.stat().st_mtime_ns for p in results.rglob("*.json")}
+    assert set(sweep.run_local(jobs, results, TINY, progress=False).values()) == {"skipped"}
+    assert {p: p.stat().st_mtime_ns for p in results.rglob("*.json")} == mtimes
+
+    rnd.write_text("{ not json")  # a broken artefact is not a finished job: it is run again
+    assert sweep.run_job(jobs[2], results, TINY) == "done"
+    assert json.loads(rnd.read_text())["episodes"] == 6
+
+    # a clone with the curve and the evaluation but without the weights retrains nothing
+    (run_dir / "policy" / "model.safetensors").unlink()
+    assert not sweep.is_done(jobs[0], results) and sweep.to_run(jobs, results) == []
+    # ... until an evaluation that needs the policy is missing
+    sweep.eval_path(results, jobs[1]).unlink()
+    assert sweep.to_run(jobs, results) == jobs[:2]
+
+
+def test_ray_backend_on_a_local_instance_matches_the_local_backend(tmp_path):
+    try:
+        import ray
+    except ImportError:
+        pytest.skip('Ray is not installed (pip install -e ".[ray]"): the Ray backend is untested here')
+    jobs = sweep.build_jobs(["random-belief"], ["localization", "drawer"], [1])
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    sweep.run_local(jobs, local, TINY, progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {**sweep.JOB_ENV, "PYTHONPATH": str(sweep.ROOT)}})  # fmt: skip
+    try:
+        status = sweep.run_ray(jobs, remote, TINY, progress=False)
+    finally:
+        ray.shutdown()
+    assert set(status.values()) == {"done"} and len(status) == 2
+    for job in jobs:
+        a = json.loads(sweep.eval_path(local, job).read_text())
+        b = json.loads(sweep.eval_path(remote, job).read_text())
+        a.pop("steps_per_s"), b.pop("steps_per_s")
+        assert a == b  # same seed, same episodes, whichever backend ran them
+
+
+def test_sweep_cli_dry_run_lists_jobs(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "analysis.sweep", "--agents", "random-belief", "--tasks", "navigation",
+         "--scenes", "uncluttered", "cluttered", "--results", str(tmp_path), "--dry-run"],
+        check=True, capture_output=True, text=True, env=ENV, cwd=sweep.ROOT,
+    ).stdout.split("\n")  # fmt: skip
+    assert out[:2] == [
+        "todo  eval-random-belief-navigation-random-uncluttered-tn0-on0",
+        "todo  eval-random-belief-navigation-random-cluttered-tn0-on0",
+    ]
