@@ -158,7 +158,8 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
     Returns:
         ``{"episodes", "seed", "success_rate", "mean_reward", "reward_se", "mean_length", "length_se",
-        "steps_per_s", **meta}``; ``mean_reward`` is x 100.
+        "steps_per_s", **meta}``; ``mean_reward`` is x 100. On the drawer (its info has ``handle_kind``)
+        also ``"success_by_handle": {kind: {"episodes", "success_rate"}}``.
     """
     from gymnasium.vector import AutoresetMode, VectorEnv
     from tqdm.auto import tqdm
@@ -172,7 +173,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             f"policy: expected an object with reset(num_envs) and act(obs), got {type(policy).__name__}"
         )
     with_start = _accepts_episode_start(policy)
-    rewards, lengths, successes = [], [], []
+    rewards, lengths, successes, handles = [], [], [], []
     bar = tqdm(total=int(episodes), unit="ep", desc="evaluate", disable=not progress, dynamic_ncols=True)
     t0, steps = time.perf_counter(), 0
     if isinstance(env, VectorEnv):
@@ -199,6 +200,8 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
                     rewards.append(float(ep_ret[i]))
                     lengths.append(int(ep_len[i]))
                     successes.append(bool(info["is_success"][i]))
+                    if "handle_kind" in info:
+                        handles.append(str(info["handle_kind"][i]))
                     count[i] += 1
                     bar.update(1)
                 ep_ret[i], ep_len[i] = 0.0, 0
@@ -223,10 +226,18 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             rewards.append(total)
             lengths.append(length)
             successes.append(bool(info["is_success"]))
+            if "handle_kind" in info:
+                handles.append(str(info["handle_kind"]))
             bar.update(1)
     bar.close()
     out = {"seed": int(seed), **meta}
     out.update(_summary(rewards, lengths, successes, steps, time.perf_counter() - t0))
+    if handles:
+        kinds, ok = np.asarray(handles), np.asarray(successes)
+        out["success_by_handle"] = {
+            str(k): {"episodes": int((kinds == k).sum()), "success_rate": float(ok[kinds == k].mean())}
+            for k in sorted(set(handles))
+        }
     return out
 
 
@@ -336,6 +347,8 @@ def main(argv: list[str] | None = None) -> dict:
         "steps_per_s",
     )
     out = {k: res[k] for k in keys}
+    if "success_by_handle" in res:
+        out["success_by_handle"] = res["success_by_handle"]
     if a.json is not None:
         write_json_atomic(a.json, out)
     print(json.dumps(out, indent=2))

@@ -13,6 +13,7 @@ import envs
 from agents import ppo_belief as pb
 from agents import ppo_gru, pretrained
 from analysis import evaluate as ev
+from envs import drawer_sim as ds
 
 KEYS = [
     "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
@@ -102,6 +103,17 @@ def test_evaluate_runs_exactly_the_requested_episodes_reproducibly():
     }
     assert 1 <= a["mean_length"] <= 4 and a["mean_reward"] == pytest.approx(100 * a["success_rate"])
     assert a["reward_se"] is not None and np.isfinite(a["reward_se"])
+
+
+def test_drawer_evaluation_breaks_success_down_by_handle_type():
+    env = envs.make_vec("DrawerOpening-v0", 2, max_steps=3)
+    res = ev.evaluate(ev.RandomBeliefPolicy(5, seed=2), env, episodes=12, seed=9, progress=False)
+    env.close()
+    per = res["success_by_handle"]
+    assert set(per) <= set(ds.HANDLE_KINDS) and len(per) >= 2
+    assert sum(p["episodes"] for p in per.values()) == 12
+    hits = sum(p["success_rate"] * p["episodes"] for p in per.values())
+    assert hits == pytest.approx(12 * res["success_rate"])
 
 
 def test_evaluate_accepts_a_single_environment_and_a_user_scene(tmp_path):
