@@ -149,7 +149,8 @@ class Args:
     """seed of the evaluation episodes (None: seed + 1_000_000, never used by training episodes' seeding)"""
     resume: str | None = None
     """continue from this checkpoint.pt; its Args are used (only --device, --torch-threads, --progress
-    and --total-timesteps may change, the last only if learning-rate annealing is off)"""
+    and --total-timesteps may change, the last only if learning-rate annealing is off); logs, checkpoint
+    and policy go on in the checkpoint's own directory"""
     progress: bool = True
     """show a tqdm progress bar"""
     stop_after_updates: int | None = None
@@ -535,7 +536,8 @@ def resumed_args(args: Args, ckpt: dict) -> Args:
             setattr(saved, f.name, getattr(args, f.name))
     if args.total_timesteps != saved.total_timesteps and not saved.anneal_lr:
         saved.total_timesteps = args.total_timesteps
-    saved.output_dir = ckpt["args"]["output_dir"]
+    # the run's directory is where its checkpoint is now, so a run moved or cloned elsewhere continues there
+    saved.output_dir = str(Path(args.resume).resolve().parent)
     return saved
 
 

@@ -227,6 +227,7 @@ def train(args: Args) -> dict:
         saved = Args(**ckpt["args"])
         for name in pb.RESUME_OVERRIDABLE:
             setattr(saved, name, getattr(args, name))
+        saved.output_dir = str(Path(args.resume).resolve().parent)  # as in pb.resumed_args
         args = saved
     pb.check_args(args)
     if args.num_envs % args.num_minibatches != 0:

@@ -135,6 +135,20 @@ def test_resume_continues_bit_exactly(tmp_path, module):
     assert torch.equal(a["torch_rng"], b["torch_rng"]) and a["numpy_rng"] == b["numpy_rng"]
 
 
+@pytest.mark.parametrize("module", [pb, ppo_gru], ids=["ppo-belief", "ppo-gru"])
+def test_a_moved_run_resumes_in_its_new_directory(tmp_path, module):
+    import shutil
+
+    flags = "--total-timesteps 64 --num-envs 2 --num-steps 16 --eval-every 0 --final-eval-episodes 1"
+    flags += " --num-minibatches 2 --checkpoint-every 1 --stop-after-updates 1 --no-progress"
+    module.main([*flags.split(), "--output-dir", str(tmp_path / "old")])
+    shutil.move(tmp_path / "old", tmp_path / "new")
+    module.main(["--resume", str(tmp_path / "new" / "checkpoint.pt"), "--no-progress"])
+    assert not (tmp_path / "old").exists()
+    ckpt = torch.load(tmp_path / "new" / "checkpoint.pt", weights_only=True)
+    assert ckpt["update"] == 2 and (tmp_path / "new" / "policy" / "config.json").exists()
+
+
 def test_resume_refuses_another_agents_checkpoint(tmp_path):
     flags = "--total-timesteps 32 --num-envs 2 --num-steps 16 --eval-every 0 --final-eval-episodes 1 --no-progress"
     pb.main([*flags.split(), "--output-dir", str(tmp_path / "a")])
