@@ -19,12 +19,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import platform
 import time
 from pathlib import Path
 
-from tactile_bayes.cli import UserError, command_line, require, run
+from tactile_bayes.cli import UserError, command_line, require, require_noise_levels, run
 
 SCENES = ("uncluttered", "cluttered", "mesh", "drawer")
 
@@ -77,14 +76,7 @@ def check_args(args: Args) -> None:
         v = getattr(args, name)
         require(v >= 1, f"--{name.replace('_', '-')}: expected an integer >= 1, got {v}")
     require(args.seed >= 0, f"--seed: expected an integer >= 0, got {args.seed}")
-    require(
-        math.isfinite(args.transition_noise) and 0.0 <= args.transition_noise < 1.0,
-        f"--transition-noise: expected a probability in [0, 1), got {args.transition_noise}",
-    )
-    require(
-        math.isfinite(args.observation_noise) and args.observation_noise >= 0.0,
-        f"--observation-noise: expected a standard deviation >= 0, got {args.observation_noise}",
-    )
+    require_noise_levels(args.transition_noise, args.observation_noise)
     out = Path(args.out)
     require(not out.exists() or out.is_dir(), f"--out: {out} exists and is not a directory")
 

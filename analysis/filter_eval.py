@@ -42,7 +42,7 @@ from tqdm import tqdm
 import tactile_bayes as tb
 from tactile_bayes import metrics
 from tactile_bayes._io import atomic_write
-from tactile_bayes.cli import UserError, command_line, require, run
+from tactile_bayes.cli import UserError, command_line, require, require_noise_levels, run
 
 from .walks import MOVES_PER_ACTION, generate_walks
 
@@ -222,14 +222,7 @@ def check_args(args: Args) -> list[str]:
     for name in ("episodes", "batch", "particles", "actions", "threads"):
         v = getattr(args, name)
         require(v >= 1, f"--{name}: expected an integer >= 1, got {v}")
-    require(
-        math.isfinite(args.transition_noise) and 0.0 <= args.transition_noise < 1.0,
-        f"--transition-noise: expected a probability in [0, 1), got {args.transition_noise}",
-    )
-    require(
-        math.isfinite(args.observation_noise) and args.observation_noise >= 0.0,
-        f"--observation-noise: expected a standard deviation >= 0, got {args.observation_noise}",
-    )
+    require_noise_levels(args.transition_noise, args.observation_noise)
     needs = {"factorized": {"learned-factorized", "particle", "kalman", "ukf"}, "unet": {"learned-unet"}}
     for flag, users in needs.items():
         source = getattr(args, flag)

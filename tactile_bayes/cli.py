@@ -17,6 +17,7 @@ its heavy dependencies inside ``main`` answers at once.
 
 from __future__ import annotations
 
+import math
 import shlex
 import sys
 from collections.abc import Callable, Sequence
@@ -59,6 +60,19 @@ def require(condition: bool, message: str) -> None:
     """Raise :class:`ArgumentError` with ``message`` unless ``condition``: for checking arguments."""
     if not condition:
         raise ArgumentError(message)
+
+
+def require_noise_levels(transition_noise: float, observation_noise: float) -> None:
+    """The scripts' ``--transition-noise`` (a probability in [0, 1)) and ``--observation-noise`` (a
+    standard deviation >= 0), or a :class:`UserError` naming the flag."""
+    require(
+        math.isfinite(transition_noise) and 0.0 <= transition_noise < 1.0,
+        f"--transition-noise: expected a probability in [0, 1), got {transition_noise}",
+    )
+    require(
+        math.isfinite(observation_noise) and observation_noise >= 0.0,
+        f"--observation-noise: expected a standard deviation >= 0, got {observation_noise}",
+    )
 
 
 def run(
