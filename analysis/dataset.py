@@ -58,8 +58,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from tactile_bayes._io import atomic_write
 from tactile_bayes.actions import MOVE_DELTAS, NUM_MOVES
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError
 
 FORMAT = "tactile-bayes-walks"

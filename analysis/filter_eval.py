@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 import tactile_bayes as tb
 from tactile_bayes import metrics
-from tactile_bayes._io import atomic_write
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError, command_line, require, require_noise_levels, run
 
 from .walks import MOVES_PER_ACTION, generate_walks

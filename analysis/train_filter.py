@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from tactile_bayes._io import atomic_write
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import ArgumentError, UserError, command_line, run
 
 if TYPE_CHECKING:  # torch and the models are imported where they are used, so --help needs neither

@@ -75,6 +75,7 @@ from gymnasium.vector import AutoresetMode
 
 from tactile_bayes import DegenerateLikelihoodError
 from tactile_bayes.actions import ACTION_NAMES, EAST, MOVE_DELTAS, NORTH, NUM_MOVES, SOUTH, WEST
+from tactile_bayes.checks import check_int, check_prob, check_sigma
 
 from . import drawer_sim as ds
 from . import sim
@@ -86,9 +87,6 @@ from .tabletop import (
     TACTILE_LIMIT,
     BatchedCore,
     CoreEnv,
-    _check_int,
-    _check_prob,
-    _check_sigma,
     filter_device,
 )
 from .vector import TabletopVectorEnv
@@ -308,16 +306,16 @@ class DrawerCore(BatchedCore):
             raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
         self.task = task
         self.num_actions = NUM_ACTIONS if task == "drawer" else NUM_MOVES
-        self.num_envs = _check_int(num_envs, "num_envs", 1)
+        self.num_envs = check_int(num_envs, "num_envs", 1)
         self.handles = _check_handles(handles)
-        self.transition_noise = _check_prob(transition_noise, "transition_noise")
-        self.observation_noise = _check_sigma(observation_noise, "observation_noise")
+        self.transition_noise = check_prob(transition_noise, "transition_noise")
+        self.observation_noise = check_sigma(observation_noise, "observation_noise")
         self.depth_noise = check_depth_noise(depth_noise)
-        self.image_size = _check_int(image_size, "image_size", 32, 256)
-        self.tau = _check_int(tau, "tau", 1, 256)
-        self.max_steps = _check_int(max_steps, "max_steps", 1)
+        self.image_size = check_int(image_size, "image_size", 32, 256)
+        self.tau = check_int(tau, "tau", 1, 256)
+        self.max_steps = check_int(max_steps, "max_steps", 1)
         self.max_displacement = _check_length(max_displacement, "max_displacement", 0.0, 0.2)
-        self.prior_window = _check_int(prior_window, "prior_window", 1, self.image_size)
+        self.prior_window = check_int(prior_window, "prior_window", 1, self.image_size)
         if self.prior_window % 2 == 0:
             raise ValueError(
                 f"prior_window: expected an odd number of pixels (a window centred on a pixel), got {self.prior_window}"

@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from tactile_bayes._io import atomic_write
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError
 
 # Bump whenever a generator, the prism builder or the default decomposition settings change: the

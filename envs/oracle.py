@@ -96,8 +96,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from tactile_bayes._checks import as_tensor, check_action, check_finite, check_float, check_image, check_shape
 from tactile_bayes.actions import ACTION_NAMES, MOVE_DELTAS, NUM_MOVES
+from tactile_bayes.checks import as_tensor, check_action, check_finite, check_float, check_image, check_shape
 
 from . import sim
 from .scene import Scene

@@ -31,7 +31,6 @@ models it): with probability ``transition_noise`` a move goes in one of the thre
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,6 +42,7 @@ from gymnasium import spaces
 
 from tactile_bayes import DegenerateLikelihoodError
 from tactile_bayes.actions import ACTION_NAMES, MOVE_DELTAS, NUM_MOVES
+from tactile_bayes.checks import check_int, check_prob, check_sigma
 
 from . import sim
 from .depth_noise import check_depth_noise, preprocess
@@ -63,35 +63,6 @@ _MAX_START_TRIES = 1000
 # Readings saturate at +-TACTILE_LIMIT rad/s, like a real encoder's velocity estimate; the largest seen
 # in the presets is ~15 rad/s (a finger snapping back off an edge), so only blow-ups are clipped.
 TACTILE_LIMIT = 50.0
-
-
-def _check_int(value, name: str, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name}: expected an integer, got {type(value).__name__}")
-    value = int(value)
-    if value < lo or (hi is not None and value > hi):
-        raise ValueError(
-            f"{name}: expected an integer in [{lo}, {hi if hi is not None else 'inf'}), got {value}"
-        )
-    return value
-
-
-def _check_prob(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name}: expected a number in [0, 1], got {type(value).__name__}")
-    value = float(value)
-    if not (0.0 <= value <= 1.0):
-        raise ValueError(f"{name}: expected a probability in [0, 1], got {value}")
-    return value
-
-
-def _check_sigma(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name}: expected a standard deviation >= 0, got {type(value).__name__}")
-    value = float(value)
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name}: expected a finite standard deviation >= 0, got {value}")
-    return value
 
 
 def filter_device(filt) -> torch.device:
@@ -253,14 +224,14 @@ class TabletopCore(BatchedCore):
         if task not in TASKS:
             raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
         self.task = task
-        self.num_envs = _check_int(num_envs, "num_envs", 1)
+        self.num_envs = check_int(num_envs, "num_envs", 1)
         self.scene_arg = check_scene_arg(scene)
-        self.transition_noise = _check_prob(transition_noise, "transition_noise")
-        self.observation_noise = _check_sigma(observation_noise, "observation_noise")
+        self.transition_noise = check_prob(transition_noise, "transition_noise")
+        self.observation_noise = check_sigma(observation_noise, "observation_noise")
         self.depth_noise = check_depth_noise(depth_noise)
-        self.image_size = _check_int(image_size, "image_size", 8, 256)
-        self.tau = _check_int(tau, "tau", 1, 256)
-        self.max_steps = _check_int(max_steps, "max_steps", 1)
+        self.image_size = check_int(image_size, "image_size", 8, 256)
+        self.tau = check_int(tau, "tau", 1, 256)
+        self.max_steps = check_int(max_steps, "max_steps", 1)
         if not isinstance(record, bool):
             raise TypeError(f"record: expected a bool, got {type(record).__name__}")
         self.record = record

@@ -19,7 +19,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 
-from ._checks import check_action, check_image, check_log_likelihood
+from .checks import check_action, check_image, check_log_likelihood
 
 
 @runtime_checkable
@@ -200,7 +200,7 @@ def normalise_log(log_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def check_prior(prior, image: torch.Tensor) -> torch.Tensor:
     """A prior ``(B, H, W)`` of nonnegative finite values with positive mass; returned as log-probabilities."""
-    from ._checks import as_tensor, check_finite, check_float, check_shape
+    from .checks import as_tensor, check_finite, check_float, check_shape
 
     p = as_tensor(prior, "prior", device=image.device)
     check_float(p, "prior")

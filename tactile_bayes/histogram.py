@@ -14,8 +14,8 @@ from typing import Any, Literal
 
 import torch
 
-from ._checks import as_tensor, check_image, check_log_likelihood
 from .base import DegenerateLikelihoodError, Filter, check_prior, encode_for, normalise_log
+from .checks import as_tensor, check_image, check_log_likelihood
 from .transitions import KernelTransition
 
 # Below this, exp underflows float32's normal range (exp(-87.3) = 1.18e-38); see base.exp_flush.

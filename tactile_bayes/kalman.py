@@ -38,9 +38,9 @@ from filterpy.kalman import KalmanFilter as _FilterpyKF
 from filterpy.kalman import MerweScaledSigmaPoints
 from filterpy.kalman import UnscentedKalmanFilter as _FilterpyUKF
 
-from ._checks import as_tensor, check_finite, check_float, check_shape
 from .actions import MOVE_DELTAS, NUM_MOVES
 from .base import DegenerateLikelihoodError, Filter, check_prior
+from .checks import as_tensor, check_finite, check_float, check_shape
 
 # 1/12 px^2 is the variance of a position known only to the pixel (uniform over one cell).
 PIXEL_VARIANCE = 1.0 / 12.0

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import as_tensor, check_shape
+from .checks import as_tensor, check_shape
 
 DEFAULT_LEVELS = (0.5, 0.9, 0.95)
 

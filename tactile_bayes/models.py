@@ -37,8 +37,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ._checks import as_tensor, check_finite, check_float, check_shape
 from .actions import NUM_MOVES
+from .checks import as_tensor, check_finite, check_float, check_shape
 from .pretrained import register_model
 
 __all__ = [

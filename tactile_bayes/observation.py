@@ -11,7 +11,7 @@ import math
 import torch
 from torch import nn
 
-from ._checks import as_tensor, check_finite, check_float
+from .checks import as_tensor, check_finite, check_float
 
 
 class GaussianHeightObservation(nn.Module):

@@ -22,9 +22,9 @@ from typing import Any, Literal
 
 import torch
 
-from ._checks import as_tensor, check_finite, check_float, check_shape
 from .actions import NUM_MOVES, move_deltas
 from .base import DegenerateLikelihoodError, Filter, check_prior
+from .checks import as_tensor, check_finite, check_float, check_shape
 
 # ---------------------------------------------------------------------------------------------------------
 # Resampling: each takes log-weights (B, N) (or (N,)), not necessarily normalised, and returns the

@@ -28,8 +28,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from ._checks import check_likelihood_scale, check_on_degenerate
-from ._io import atomic_write
+from .atomic import atomic_write
+from .checks import check_likelihood_scale, check_on_degenerate
 from .cli import UserError
 
 FORMAT = "tactile-bayes-pretrained"

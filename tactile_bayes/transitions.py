@@ -20,9 +20,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ._checks import check_action, check_shape
 from .actions import MOVE_DELTAS, NUM_MOVES
 from .base import exp_flush
+from .checks import check_action, check_shape
 
 
 class KernelTransition(nn.Module):

@@ -32,8 +32,8 @@ from analysis.dataset import (
 )
 from analysis.train_filter import Args, CheckpointError, load_checkpoint, main
 from tactile_bayes import HistogramFilter
-from tactile_bayes._io import atomic_write
 from tactile_bayes.actions import MOVE_DELTAS
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.models import FactorizedObservationModel, UNetObservationModel
 
 SIZE, TAU = 16, 4

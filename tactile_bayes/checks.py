@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 
+import numpy as np
 import torch
 
 from .actions import NUM_MOVES
@@ -111,3 +112,35 @@ def check_likelihood_scale(value, name: str = "likelihood_scale") -> float:
     if not (0.0 < v < math.inf):
         raise ValueError(f"{name}: expected a positive finite number, got {v}")
     return v
+
+
+def check_int(value, name: str, lo: int, hi: int | None = None) -> int:
+    """An integer in ``[lo, hi]`` (``hi=None``: no upper bound); bools are refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name}: expected an integer, got {type(value).__name__}")
+    value = int(value)
+    if value < lo or (hi is not None and value > hi):
+        raise ValueError(
+            f"{name}: expected an integer in [{lo}, {hi if hi is not None else 'inf'}), got {value}"
+        )
+    return value
+
+
+def check_prob(value, name: str) -> float:
+    """A probability: a real number in ``[0, 1]``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name}: expected a number in [0, 1], got {type(value).__name__}")
+    value = float(value)
+    if not (0.0 <= value <= 1.0):
+        raise ValueError(f"{name}: expected a probability in [0, 1], got {value}")
+    return value
+
+
+def check_sigma(value, name: str) -> float:
+    """A standard deviation: a finite real number ``>= 0``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name}: expected a standard deviation >= 0, got {type(value).__name__}")
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name}: expected a finite standard deviation >= 0, got {value}")
+    return value
