@@ -18,15 +18,15 @@ Measured (each figure the median of ``--repeats`` timed repeats):
 * likelihood maps/s of the factorized and the U-Net observation model (B = 8, five moves per call) and
   their per-episode image encoding;
 * the whole learned-filter step of ``analysis.filter_eval`` (B = 50): factorized vs U-Net;
-* the particle filter's update (B = 8, 1,000 particles each, resampling every update) against a loop
-  over the filters calling filterpy's ``systematic_resample`` on the same weights.
+* the particle filter's step (B = 8 filters of 1,000 and of 4,096 particles, resampling every update)
+  against a loop over the filters doing the same in numpy with filterpy's ``systematic_resample``.
 
 Speed is reported in ratios measured in the same run: absolute numbers vary ~3x between machines here.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import math
 import os
@@ -35,6 +35,9 @@ import statistics
 import sys
 import time
 from pathlib import Path
+
+from tactile_bayes import cli
+from tactile_bayes.cli import UserError, command_line, require
 
 PRESETS = ("uncluttered", "cluttered", "mesh")
 BATCHES = (1, 8, 64)
@@ -104,7 +107,8 @@ def physics_call(preset: str, nthread: int):
     import numpy as np
 
     from envs import sim
-    from envs.tabletop import MOVES_PER_ACTION, TabletopCore
+    from envs.core.pipeline import MOVES_PER_ACTION
+    from envs.tasks.tabletop import TabletopCore
 
     core = TabletopCore(
         num_envs=NUM_ENVS, task="localization", scene=preset, filter="uniform", nthread=nthread
@@ -330,62 +334,93 @@ def learned_step_ms(seconds: float, repeats: int, batch: int = 50) -> dict:
     return out
 
 
-def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, n: int = 1000) -> dict:
-    """One step of ``b`` particle filters of ``n`` particles: ``ParticleFilter`` (batched predict with its
-    jitter, then update: likelihood at the particles, normalisation, resampling) against a loop over the
-    ``b`` filters doing the same in numpy with filterpy's ``systematic_resample``. Each call reads the
-    next of 16 random likelihood maps and the jitter keeps the particles apart, so both resample every
-    filter at every update (``ess_threshold=1``)."""
+PARTICLE_COUNTS = (1000, 4096)  # the benchmark's count, and one particle per cell of the 64 x 64 map
+
+
+def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, counts=PARTICLE_COUNTS) -> dict:
+    """One step of ``b`` particle filters of ``n`` particles each, for every ``n`` in ``counts``, all timed
+    in turns in one run: ``ParticleFilter`` (predict: the move with the stay-on-edge rule and the jitter;
+    update: the bilinear likelihood at the particles, normalisation, ESS, systematic resampling) against a
+    plain loop over the ``b`` filters doing the same in numpy with filterpy's ``systematic_resample``.
+
+    Both read the same 16 random likelihood maps and 16 random action vectors in turn (a random walk: an
+    always-north walk would park every particle on the top edge), and both resample every filter at every
+    update (``ess_threshold=1``: the jitter and the maps keep the weights uneven). The filterpy side reads
+    the likelihood of the nearest cell, which is less work than ours (four cells, interpolated in log
+    space), and normalises in float64 numpy."""
     import numpy as np
     import torch
     from filterpy.monte_carlo import systematic_resample
 
     import tactile_bayes as tb
+    from tactile_bayes.actions import MOVE_DELTAS
     from tactile_bayes.observation import GivenLikelihood
 
     g = torch.Generator().manual_seed(0)
     maps = torch.randn(16, b, 64, 64, generator=g)
-    act = torch.zeros(b, dtype=torch.long)
-    pf = tb.ParticleFilter(GivenLikelihood(), num_particles=n, ess_threshold=1.0, generator=g)
-    calls = {"ours": 0, "theirs": 0}
-
-    def ours():
-        pf.predict(act)
-        pf.update(maps[calls["ours"] % 16], act)
-        calls["ours"] += 1
-
-    rng = np.random.default_rng(0)
+    acts = torch.randint(0, 4, (16, b), generator=g)
     lik = maps.numpy().astype(np.float64)
+    act_np = acts.numpy()
+    deltas = np.asarray(MOVE_DELTAS, dtype=np.float64)
+    fns: dict = {}
+    filters: dict = {}
+    states: dict = {}
     with torch.inference_mode():
-        pf.reset(torch.zeros(b, 64, 64))
-        pos = pf.positions.numpy().astype(np.float64)
-        logw = pf.log_weights.numpy().astype(np.float64)
-        before = int(pf.num_resamples.sum())
+        for n in counts:
+            pf = tb.ParticleFilter(GivenLikelihood(), num_particles=n, ess_threshold=1.0, generator=g)
+            pf.reset(torch.zeros(b, 64, 64))
+            filters[n] = pf
+            state = states[n] = {
+                "calls": 0,
+                "calls_theirs": 0,
+                "pos": pf.positions.numpy().astype(np.float64),  # the same start for both
+                "logw": pf.log_weights.numpy().astype(np.float64),
+                "rng": np.random.default_rng(0),
+                "before": int(pf.num_resamples.sum()),
+            }
 
-        def theirs():
-            m = lik[calls["theirs"] % 16]
-            calls["theirs"] += 1
-            for i in range(b):
-                p = pos[i] + np.array([-1.0, 0.0]) + pf.motion_noise * rng.normal(size=(n, 2))
-                stay = ((p + 0.5) < 0).any(axis=1) | ((p + 0.5) >= 64).any(axis=1)
-                p[stay] = pos[i][stay]
-                cells = np.clip(np.rint(p).astype(np.int64), 0, 63)
-                lw = logw[i] + m[i, cells[:, 0], cells[:, 1]]
-                w = np.exp(lw - lw.max())
-                w /= w.sum()
-                pos[i] = p[systematic_resample(w)]
-                logw[i] = -math.log(n)
+            def ours(pf=pf, state=state):
+                k = state["calls"] % 16
+                pf.predict(acts[k])
+                pf.update(maps[k], acts[k])
+                state["calls"] += 1
 
-        t = _interleaved({"ours": (ours, 1), "theirs": (theirs, 1)}, 2 * seconds, repeats)
-        resampled = (int(pf.num_resamples.sum()) - before) / max(1, calls["ours"] * b)
-    return {
-        "particle_update_ms": t["ours"] * 1e3,
-        "filterpy_loop_ms": t["theirs"] * 1e3,
-        "speedup": t["theirs"] / t["ours"],
-        "fraction_resampled": resampled,
-        "filters": b,
-        "particles": n,
-    }
+            def theirs(state=state, n=n, sigma=pf.motion_noise):
+                k = state["calls_theirs"] % 16
+                state["calls_theirs"] += 1
+                m, a = lik[k], act_np[k]
+                pos, logw, rng = state["pos"], state["logw"], state["rng"]
+                hi = 64 - 0.5 - 1e-3
+                for i in range(b):
+                    moved = pos[i] + deltas[a[i]]
+                    cell = np.floor(moved + 0.5)
+                    stay = ((cell < 0) | (cell >= 64)).any(axis=1)
+                    moved[stay] = pos[i][stay]
+                    p = np.clip(moved + sigma * rng.normal(size=(n, 2)), -0.5, hi)
+                    cells = np.floor(p + 0.5).astype(np.int64)
+                    lw = logw[i] + m[i, cells[:, 0], cells[:, 1]]
+                    w = np.exp(lw - lw.max())
+                    w /= w.sum()
+                    pos[i] = p[systematic_resample(w)]
+                    logw[i] = -math.log(n)
+
+            fns[f"ours_{n}"] = (ours, 1)
+            fns[f"theirs_{n}"] = (theirs, 1)
+        t = _interleaved(fns, 2 * seconds, repeats)
+    out: dict = {"filters": b, "by_particles": {}}
+    for n in counts:
+        st = states[n]
+        resampled = (int(filters[n].num_resamples.sum()) - st["before"]) / (max(1, st["calls"]) * b)
+        out["by_particles"][str(n)] = {
+            "particle_update_ms": t[f"ours_{n}"] * 1e3,
+            "filterpy_loop_ms": t[f"theirs_{n}"] * 1e3,
+            "speedup": t[f"theirs_{n}"] / t[f"ours_{n}"],
+            "fraction_resampled": resampled,
+        }
+    # the benchmark's particle count keeps the flat keys of earlier runs
+    first = out["by_particles"][str(counts[0])]
+    out.update(first, particles=counts[0])
+    return out
 
 
 # -- the whole run ------------------------------------------------------------------------------------------
@@ -419,7 +454,7 @@ def run(
     """Every measurement (see the module docstring) as one JSON-able dict. ``seconds`` per measurement and
     ``repeats`` timed repeats default to 3 s / 5 (``quick``: 0.6 s / 3)."""
 
-    from envs.filters import filter_threads
+    from envs.core.filters import filter_threads
 
     seconds = seconds if seconds is not None else (0.6 if quick else 3.0)
     repeats = repeats if repeats is not None else (3 if quick else 5)
@@ -576,6 +611,7 @@ def markdown(
     if "learned_unet_over_factorized" in q:
         lines += ["", f"Whole step, U-Net / factorized: {q['learned_unet_over_factorized']:.1f}x."]
     pf = r["particle"]
+    by_n = pf.get("by_particles") or {str(pf.get("particles", 1000)): pf}
     lines += [
         "",
         "## Particle filter vs filterpy",
@@ -584,18 +620,35 @@ def markdown(
         command,
         "```",
         "",
-        f"One step (predict with jitter, update: likelihood at the particles, normalisation, resampling) of "
-        f"{pf.get('filters', 8)} filters x {pf.get('particles', 1000):,} particles against a Python loop over "
-        "the filters doing the same with numpy and `filterpy.monte_carlo.systematic_resample`; fraction of "
-        f"updates that resampled: {pf.get('fraction_resampled', float('nan')):.2f}.",
+        f"One step of {pf.get('filters', 8)} filters (predict: the move with the stay-on-edge rule and the "
+        "jitter; update: likelihood at the particles, normalisation, resampling) by `ParticleFilter`, against "
+        "a Python loop over the filters doing the same with numpy and `filterpy.monte_carlo.systematic_resample` "
+        "(the loop reads the nearest cell's likelihood, ours interpolates four). "
+        + (
+            "Both follow the same random walk over the same random likelihood maps and resample every filter "
+            "at every update; the particle counts are timed in turns in the same run "
+            "(`analysis.bench.particle_vs_filterpy`)."
+            if "by_particles" in pf
+            else "(A run from before the random-walk workload: every move went north.)"
+        ),
         "",
-        "| ParticleFilter.update (ms) | filterpy loop (ms) | speed-up |",
-        "|---|---|---|",
-        f"| {pf['particle_update_ms']:.3f} | {pf['filterpy_loop_ms']:.3f} | {pf['speedup']:.1f}x |",
+        "| particles per filter | ParticleFilter step (ms) | filterpy loop (ms) | speed-up | fraction resampled |",
+        "|---|---|---|---|---|",
+    ]
+    for n, row in by_n.items():
+        lines.append(
+            f"| {int(n):,} | {row['particle_update_ms']:.3f} | {row['filterpy_loop_ms']:.3f} | "
+            f"{row['speedup']:.1f}x | {row.get('fraction_resampled', float('nan')):.2f} |"
+        )
+    lines += [
         "",
         f"The whole run took {r['seconds']:.0f} s.",
         "",
     ]
+    if "ppo_vs_sb3" in r:
+        from analysis.bench_ppo import markdown_lines
+
+        lines += markdown_lines(r["ppo_vs_sb3"])
     if baseline is not None:
         lines += _baseline_table(r, baseline, baseline_path)
     return "\n".join(lines)
@@ -672,57 +725,67 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _read_json(parser, path: Path, flag: str) -> dict:
+def _read_json(path: Path, flag: str) -> dict:
     try:
         report = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        parser.error(f"{flag}: cannot read {path}: {err}")
+    except json.JSONDecodeError as err:
+        raise UserError(f"{flag}: cannot read {path}: {err}") from err
     if not isinstance(report, dict) or "ratios" not in report or "command" not in report:
-        parser.error(f"{flag}: {path} is not a JSON written by analysis.bench")
+        raise UserError(f"{flag}: {path} is not a JSON written by analysis.bench")
     return report
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m analysis.bench",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--quick", action="store_true", help="short timings, B = 1 and 8 only (under 2 minutes)")
-    p.add_argument("--json", type=Path, default=None, help="write the measurements here")
-    p.add_argument("--markdown", type=Path, default=None, help="write BENCHMARKS.md-style tables here")
-    p.add_argument("--render", type=Path, default=None, help="only render --markdown from this JSON")
-    p.add_argument(
-        "--baseline",
-        type=Path,
-        default=None,
-        help="an earlier run's JSON: add a before/after table of ratios",
-    )
-    p.add_argument("--presets", default=",".join(PRESETS), help="comma-separated scene presets")
-    p.add_argument("--nthread", type=int, default=None, help="rollout threads (default: one per core, <= 8)")
-    p.add_argument(
-        "--seconds", type=float, default=None, help="time per measurement (default 3, --quick 0.6)"
-    )
-    p.add_argument(
-        "--repeats", type=int, default=None, help="timed repeats per figure (default 5, --quick 3)"
-    )
-    args = p.parse_args(argv)
+@dataclasses.dataclass
+class Args:
+    """Every speed figure of the package, measured in one run on this machine (see the module docstring)."""
+
+    quick: bool = False
+    """short timings, B = 1 and 8 only (under 2 minutes)"""
+    json: Path | None = None
+    """write the measurements here"""
+    markdown: Path | None = None
+    """write BENCHMARKS.md-style tables here"""
+    render: Path | None = None
+    """only render --markdown from this JSON (nothing is measured)"""
+    baseline: Path | None = None
+    """an earlier run's JSON: add a before/after table of ratios"""
+    presets: str = ",".join(PRESETS)
+    """comma-separated scene presets"""
+    nthread: int | None = None
+    """rollout threads (None: one per core, at most 8)"""
+    seconds: float | None = None
+    """time per measurement (None: 3, with --quick 0.6)"""
+    repeats: int | None = None
+    """timed repeats per figure (None: 5, with --quick 3)"""
+    sb3: bool = False
+    """also PPO-Belief training against Stable-Baselines3 PPO (analysis.bench_ppo; pip install -e ".[sb3]")"""
+
+
+def check_args(args: Args) -> list[str]:
+    """The presets named by ``--presets``, after checking every argument (raises :class:`ArgumentError`)."""
     presets = [s.strip() for s in args.presets.split(",") if s.strip()]
     bad = [s for s in presets if s not in PRESETS]
-    if bad or not presets:
-        p.error(f"--presets: unknown {bad}; expected some of {list(PRESETS)}")
-    if args.nthread is not None and args.nthread < 0:
-        p.error(f"--nthread: expected an integer >= 0, got {args.nthread}")
-    if args.seconds is not None and not (args.seconds > 0 and math.isfinite(args.seconds)):
-        p.error(f"--seconds: expected a positive number, got {args.seconds}")
-    if args.repeats is not None and args.repeats < 1:
-        p.error(f"--repeats: expected an integer >= 1, got {args.repeats}")
-    baseline = _read_json(p, args.baseline, "--baseline") if args.baseline is not None else None
+    require(not bad and bool(presets), f"--presets: unknown {bad}; expected some of {list(PRESETS)}")
+    require(
+        args.nthread is None or args.nthread >= 0, f"--nthread: expected an integer >= 0, got {args.nthread}"
+    )
+    require(
+        args.seconds is None or (args.seconds > 0 and math.isfinite(args.seconds)),
+        f"--seconds: expected a positive number, got {args.seconds}",
+    )
+    require(
+        args.repeats is None or args.repeats >= 1, f"--repeats: expected an integer >= 1, got {args.repeats}"
+    )
+    require(args.render is None or args.markdown is not None, "--render needs --markdown")
+    return presets
+
+
+def bench(args: Args) -> int:
+    presets = check_args(args)
+    baseline = _read_json(args.baseline, "--baseline") if args.baseline is not None else None
     baseline_path = str(args.baseline) if args.baseline is not None else None
     if args.render is not None:
-        if args.markdown is None:
-            p.error("--render needs --markdown")
-        report = _read_json(p, args.render, "--render")
+        report = _read_json(args.render, "--render")
         _atomic_write_text(
             args.markdown, markdown(report, report["command"], str(args.render), baseline, baseline_path)
         )
@@ -735,7 +798,11 @@ def main(argv=None) -> int:
         repeats=args.repeats,
         log=lambda s: print(s, flush=True),
     )
-    report["command"] = "python -m analysis.bench " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.sb3:
+        from analysis.bench_ppo import bench_section
+
+        report["ppo_vs_sb3"] = bench_section(quick=args.quick, log=lambda s: print(s, flush=True))
+    report["command"] = command_line()
     report = json.loads(json.dumps(report))  # the tables are rendered from exactly what the JSON holds
     print(json.dumps(report["ratios"], indent=1))
     if args.json is not None:
@@ -744,6 +811,11 @@ def main(argv=None) -> int:
         where = str(args.json) if args.json else None
         _atomic_write_text(args.markdown, markdown(report, report["command"], where, baseline, baseline_path))
     return 0
+
+
+def main(argv=None) -> int:
+    """``python -m analysis.bench ARGS``; ``argv`` defaults to ``sys.argv[1:]``."""
+    return cli.run(bench, Args, prog="python -m analysis.bench", argv=argv)
 
 
 if __name__ == "__main__":

@@ -26,10 +26,11 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from tactile_bayes.cli import command_line, require, run
-
-from .walks import MOVES_PER_ACTION
 
 
 @dataclasses.dataclass
@@ -38,8 +39,19 @@ class Args:
     """pretrained filter directory to calibrate (updated with the chosen beta once the result reloads)"""
     data: Path
     """walks directory the filter was trained on"""
-    scales: tuple[float, ...] = (0.03, 0.05, 0.08, 0.12, 0.18, 0.25, 0.35, 0.5, 0.7, 1.0)
-    """candidate values of beta"""
+    likelihood_scales: Annotated[tuple[float, ...], tyro.conf.arg(aliases=("--scales",))] = (
+        0.03,
+        0.05,
+        0.08,
+        0.12,
+        0.18,
+        0.25,
+        0.35,
+        0.5,
+        0.7,
+        1.0,
+    )
+    """candidate values of beta, the filter's likelihood_scale (--scales: the old spelling, still read)"""
     episodes: int = 100
     """validation episodes to use (the first ones of the held-out split)"""
     val_fraction: float = 0.1
@@ -68,40 +80,51 @@ def window_prior(start, size: int, window: int):
     return (rows[:, :, None] & cols[:, None, :]).float()
 
 
-def evaluate_scale(filt, walks, episodes, batch: int, prior_window: int | None = None) -> dict[str, float]:
-    """Mean NLL of the truth after every action, and final success, over ``episodes``."""
+def evaluate_likelihood_scale(
+    filt, walks, episodes, batch: int, prior_window: int | None = None
+) -> dict[str, float]:
+    """Mean NLL of the truth after every action, and final success, over ``episodes`` (replayed with
+    :func:`tactile_bayes.replay_walks`, one ``step`` per move, ``batch`` episodes at a time)."""
     import numpy as np
     import torch
 
-    from tactile_bayes import metrics
+    import tactile_bayes as tb
+    from tactile_bayes.actions import MOVES_PER_ACTION
 
     nll_sum, n_nll, succ = 0.0, 0, []
-    t = walks.moves_per_episode
     for lo in range(0, len(episodes), batch):
         idx = episodes[lo : lo + batch]
         pixels = torch.from_numpy(walks.pixels[idx].astype(np.int64))
-        acts = torch.from_numpy(walks.actions[idx].astype(np.int64))
-        tact = torch.from_numpy(walks.tactile[idx])
         prior = None if prior_window is None else window_prior(pixels[:, 0], walks.image_size, prior_window)
-        filt.reset(torch.from_numpy(walks.depth[idx]), prior=prior)
-        for k in range(t):
-            filt.step(tact[:, k], acts[:, k])
-            if (k + 1) % MOVES_PER_ACTION == 0:
-                nll_sum += metrics.nll(filt.log_belief, pixels[:, k + 1]).sum().item()
-                n_nll += len(idx)
-        succ.append(metrics.success(filt.map_estimate(), pixels[:, -1]).numpy())
+        out = tb.replay_walks(
+            filt,
+            torch.from_numpy(walks.depth[idx]),
+            torch.from_numpy(walks.tactile[idx]),
+            torch.from_numpy(walks.actions[idx].astype(np.int64)),
+            prior=prior,
+            states=pixels,
+            metrics=("nll", "success"),
+        )
+        after_action = (out.moves > 0) & (out.moves % MOVES_PER_ACTION == 0)
+        for col in after_action.nonzero().flatten().tolist():  # summed in the order the old loop used
+            nll_sum += out.metrics["nll"][:, col].sum().item()
+            n_nll += len(idx)
+        succ.append(out.metrics["success"][:, -1].numpy())
     return {"mean_nll": nll_sum / n_nll, "final_success": float(np.concatenate(succ).mean())}
 
 
 def check_args(args: Args) -> None:
     """Every argument, before any work (raises :class:`UserError`)."""
-    require(len(args.scales) > 0, "--scales: expected at least one candidate beta")
-    bad = [b for b in args.scales if not (math.isfinite(b) and b > 0)]
-    require(not bad, f"--scales: every beta must be a positive finite number, got {bad}")
+    require(len(args.likelihood_scales) > 0, "--likelihood-scales: expected at least one candidate beta")
+    bad = [b for b in args.likelihood_scales if not (math.isfinite(b) and b > 0)]
+    require(not bad, f"--likelihood-scales: every beta must be a positive finite number, got {bad}")
     for name in ("episodes", "batch", "threads"):
         v = getattr(args, name)
         require(v >= 1, f"--{name}: expected an integer >= 1, got {v}")
-    require(0.0 < args.val_fraction < 1.0, f"--val-fraction: expected a fraction in (0, 1), got {args.val_fraction}")
+    require(
+        0.0 < args.val_fraction < 1.0,
+        f"--val-fraction: expected a fraction in (0, 1), got {args.val_fraction}",
+    )
     w = args.prior_window
     require(w is None or (w >= 1 and w % 2 == 1), f"--prior-window: expected an odd size >= 1, got {w}")
     require(Path(args.filter).is_dir(), f"--filter: {args.filter} is not a directory (a pretrained filter)")
@@ -139,15 +162,17 @@ def main(args: Args) -> dict:
     val_eps = val_eps[: args.episodes]
     table = {}
     with torch.inference_mode():
-        for beta in args.scales:
+        for beta in args.likelihood_scales:
             filt.likelihood_scale = float(beta)
-            table[f"{beta:g}"] = evaluate_scale(filt, walks, val_eps, args.batch, args.prior_window)
+            table[f"{beta:g}"] = evaluate_likelihood_scale(
+                filt, walks, val_eps, args.batch, args.prior_window
+            )
             print(
                 f"beta {beta:5.3f}  mean NLL {table[f'{beta:g}']['mean_nll']:6.3f}  "
                 f"final success {table[f'{beta:g}']['final_success']:.3f}",
                 flush=True,
             )
-    best = min(args.scales, key=lambda b: table[f"{b:g}"]["mean_nll"])
+    best = min(args.likelihood_scales, key=lambda b: table[f"{b:g}"]["mean_nll"])
     filt.likelihood_scale = float(best)
     meta = read_config(args.filter).get("metadata", {})
     meta["likelihood_scale_calibration"] = {

@@ -289,10 +289,6 @@ class Walks:
         return self.actions.shape[1]
 
     @property
-    def num_moves(self) -> int:
-        return self.actions.size
-
-    @property
     def image_size(self) -> int:
         return self.depth.shape[1]
 

@@ -32,25 +32,32 @@ told where episodes start with ``act(obs, episode_start=mask)`` (``evaluate`` do
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import inspect
 import json
 import math
 import os
-import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 
 from agents.random_belief import RandomBeliefPolicy
+from tactile_bayes.atomic import atomic_write
+from tactile_bayes.cli import ArgumentError, require, run
 
+PROG = "python -m analysis.evaluate"
+Agent = Literal["ppo-belief", "ppo-predict", "ppo-gru", "random-belief"]
+Task = Literal["localization", "navigation", "drawer"]
+Scene = Literal["uncluttered", "cluttered", "mesh"]
 TASK_IDS = {
     "localization": "TactileLocalization-v0",
     "navigation": "TactileNavigation-v0",
     "drawer": "DrawerOpening-v0",
 }
-AGENTS = ("ppo-belief", "ppo-predict", "ppo-gru", "random-belief")
+AGENTS = get_args(Agent)
 NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
 
 
@@ -242,66 +249,67 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
 
 def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
-    p = Path(path)
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``data`` as indented JSON to ``path`` atomically (a crash leaves the old file or the new one)."""
     text = json.dumps(data, indent=2, sort_keys=False) + "\n"
-    json.loads(text)
-    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, p)
+    json.loads(text)  # what is written must load
+    atomic_write(path, text.encode())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m analysis.evaluate",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+@dataclasses.dataclass
+class Args:
+    agent: Agent
+    """which agent: a trained PPO variant, or random-belief (no weights)"""
+    task: Task
+    """which task (the drawer has five actions)"""
+    episodes: int
+    """evaluation episodes (>= 1)"""
+    seed: int
+    """seed of the episodes and of the policy's action sampling"""
+    scene: Scene = "uncluttered"
+    """tabletop scene preset (the drawer task has none: only 'uncluttered' is accepted)"""
+    checkpoint: str | None = None
+    """policy directory, its config.json, or a training checkpoint.pt; None: the shipped policy"""
+    transition_noise: float = 0.0
+    """probability in [0, 1] that a pixel move goes in another direction than commanded"""
+    observation_noise: float = 0.0
+    """standard deviation (>= 0) of Gaussian noise on every tactile reading, rad/s"""
+    num_envs: int = 8
+    """sub-environments of the vector env"""
+    device: str = "cpu"
+    """torch device of the policy network"""
+    deterministic: bool = False
+    """take the argmax action instead of sampling"""
+    progress: bool = True
+    """show a progress bar"""
+    json: str | None = None
+    """where the result JSON is written (atomically)"""
+
+
+def check_args(a: Args) -> None:
+    """Raise :class:`tactile_bayes.cli.ArgumentError` naming the flag of a bad value."""
+    require(a.episodes >= 1, f"--episodes: expected an integer >= 1, got {a.episodes}")
+    require(a.num_envs >= 1, f"--num-envs: expected an integer >= 1, got {a.num_envs}")
+    require(
+        math.isfinite(a.transition_noise) and 0 <= a.transition_noise <= 1,
+        f"--transition-noise: expected a probability in [0, 1], got {a.transition_noise}",
     )
-    ap.add_argument("--agent", required=True, choices=AGENTS)
-    ap.add_argument("--task", required=True, choices=tuple(TASK_IDS))
-    ap.add_argument(
-        "--scene",
-        default="uncluttered",
-        choices=("uncluttered", "cluttered", "mesh"),
-        help="tabletop scene preset (the drawer task has none: only 'uncluttered' is accepted)",
+    require(
+        math.isfinite(a.observation_noise) and a.observation_noise >= 0,
+        f"--observation-noise: expected a value >= 0, got {a.observation_noise}",
     )
-    ap.add_argument(
-        "--checkpoint",
-        default=None,
-        help="policy directory, its config.json, or a training checkpoint.pt (default: shipped)",
+    require(
+        a.task != "drawer" or a.scene == "uncluttered",
+        "--scene: the drawer task has no scene presets (leave --scene at its default)",
     )
-    ap.add_argument("--episodes", type=int, required=True)
-    ap.add_argument("--seed", type=int, required=True)
-    ap.add_argument("--transition-noise", type=float, default=0.0)
-    ap.add_argument("--observation-noise", type=float, default=0.0)
-    ap.add_argument("--num-envs", type=int, default=8, help="sub-environments of the vector env")
-    ap.add_argument("--device", default="cpu", help="torch device of the policy network")
-    ap.add_argument("--deterministic", action="store_true", help="argmax actions instead of samples")
-    ap.add_argument("--no-progress", action="store_true")
-    ap.add_argument("--json", default=None, help="where the result JSON is written (atomically)")
-    return ap
+    require(a.agent != "random-belief" or a.checkpoint is None, "--checkpoint: random-belief has no weights")
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = build_parser()
-    a = ap.parse_args(argv)
-    if a.episodes < 1:
-        ap.error(f"--episodes: expected an integer >= 1, got {a.episodes}")
-    if a.num_envs < 1:
-        ap.error(f"--num-envs: expected an integer >= 1, got {a.num_envs}")
-    for flag, v in (("--transition-noise", a.transition_noise), ("--observation-noise", a.observation_noise)):
-        if not math.isfinite(v) or v < 0 or (flag == "--transition-noise" and v > 1):
-            ap.error(
-                f"{flag}: expected {'a probability in [0, 1]' if 'trans' in flag else 'a value >= 0'}, got {v}"
-            )
-    if a.task == "drawer" and a.scene != "uncluttered":
-        ap.error("--scene: the drawer task has no scene presets (leave --scene at its default)")
+def run_evaluation(a: Args) -> dict:
+    """Evaluate the policy ``a`` names, print the result JSON and write it to ``a.json``; returns it."""
+    check_args(a)
     import envs
 
     if a.agent == "random-belief":
-        if a.checkpoint is not None:
-            ap.error("--checkpoint: random-belief has no weights")
         policy = RandomBeliefPolicy(NUM_ACTIONS[a.task], seed=a.seed, task=a.task)
     else:
         try:
@@ -312,12 +320,12 @@ def main(argv: list[str] | None = None) -> dict:
                 seed=a.seed,
             )
         except (FileNotFoundError, ValueError) as err:
-            ap.error(str(err))
+            raise ArgumentError(f"--checkpoint: {err}") from err
         cfg = policy.config
-        if cfg.get("agent") != a.agent or cfg.get("task") != a.task:
-            ap.error(
-                f"--checkpoint is a {cfg.get('agent')} policy for {cfg.get('task')}, not {a.agent} for {a.task}"
-            )
+        require(
+            cfg.get("agent") == a.agent and cfg.get("task") == a.task,
+            f"--checkpoint is a {cfg.get('agent')} policy for {cfg.get('task')}, not {a.agent} for {a.task}",
+        )
     kwargs = {"transition_noise": a.transition_noise, "observation_noise": a.observation_noise}
     if a.task != "drawer":
         kwargs["scene"] = a.scene
@@ -329,8 +337,10 @@ def main(argv: list[str] | None = None) -> dict:
         "transition_noise": a.transition_noise,
         "observation_noise": a.observation_noise,
     }
-    res = evaluate(policy, env, a.episodes, a.seed, progress=not a.no_progress, **meta)
-    env.close()
+    try:
+        res = evaluate(policy, env, a.episodes, a.seed, progress=a.progress, **meta)
+    finally:
+        env.close()
     keys = (
         "agent",
         "task",
@@ -355,5 +365,12 @@ def main(argv: list[str] | None = None) -> dict:
     return out
 
 
+def main(argv: Sequence[str] | None = None) -> dict:
+    """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and evaluate.
+
+    A bad value is one line on stderr and exit status 2 (:func:`tactile_bayes.cli.run`)."""
+    return run(run_evaluation, Args, prog=PROG, argv=argv, description=__doc__.split("\n\n")[0])
+
+
 if __name__ == "__main__":
-    sys.exit(0 if main() else 1)
+    main()

@@ -41,10 +41,11 @@ from tqdm import tqdm
 
 import tactile_bayes as tb
 from tactile_bayes import metrics
+from tactile_bayes.actions import MOVES_PER_ACTION
 from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError, command_line, require, require_noise_levels, run
 
-from .walks import MOVES_PER_ACTION, generate_walks
+from .walks import generate_walks
 
 ALL_FILTERS = ("learned-factorized", "learned-unet", "particle", "kalman", "ukf", "oracle", "uniform")
 
@@ -97,20 +98,23 @@ def build_filter(name: str, args: Args, walks: dict):
         return load_filter(args.unet)
     if name in ("particle", "kalman", "ukf"):
         learned = load_filter(args.factorized)
-        # the same (tempered) likelihood the learned histogram filter uses
-        obs = tb.TemperedObservation(learned.observation_model, learned.likelihood_scale)
+        obs = learned.observation_model
         if name == "particle":
-            return tb.ParticleFilter(
+            comparator = tb.ParticleFilter(
                 obs,
                 num_particles=args.particles,
                 transition_noise=args.transition_noise,
                 generator=torch.Generator().manual_seed(args.seed),
                 on_degenerate="reset",
             )
-        cls = tb.KalmanFilter if name == "kalman" else tb.UnscentedKalmanFilter
-        return cls(obs, transition_noise=args.transition_noise, on_degenerate="reset")
+        else:
+            cls = tb.KalmanFilter if name == "kalman" else tb.UnscentedKalmanFilter
+            comparator = cls(obs, transition_noise=args.transition_noise, on_degenerate="reset")
+        # the same (tempered) likelihood the learned histogram filter uses
+        comparator.likelihood_scale = learned.likelihood_scale
+        return comparator
     if name == "uniform":
-        return tb.HistogramFilter(tb.ShiftTransition(args.transition_noise), tb.UniformObservation())
+        return PriorOnly(tb.ShiftTransition(args.transition_noise), tb.UniformObservation())
     if name == "oracle":
         from envs.oracle import SimulatedObservationModel
 
@@ -131,8 +135,26 @@ def build_filter(name: str, args: Args, walks: dict):
     raise ValueError(f"unknown filter {name!r}; choose from {ALL_FILTERS}")
 
 
+class PriorOnly(tb.HistogramFilter):
+    """The no-information baseline: a histogram filter whose steps leave the belief at its prior."""
+
+    def predict(self, action) -> PriorOnly:
+        return self
+
+    def update(self, observation, action) -> PriorOnly:
+        return self
+
+    def step(self, observation, action) -> PriorOnly:
+        return self
+
+    def step_moves(self, observations, actions, *, active=None) -> PriorOnly:
+        return self
+
+
 def run_filter(name: str, built, walks: dict, args: Args) -> dict:
-    """Replay every walk through ``filt`` in batches; per-episode final metrics and a success curve."""
+    """Replay every walk through ``built`` (a filter, or the oracle's ``slice -> filter``) in batches of
+    ``args.batch`` with :func:`tactile_bayes.replay_walks`, one action's moves per filter call as the
+    environments step them; per-episode final metrics and a success curve. update_ms is the time per move."""
     e, t = walks["actions"].shape
     finals = {
         "success": [],
@@ -146,27 +168,24 @@ def run_filter(name: str, built, walks: dict, args: Args) -> dict:
     bar = tqdm(total=e * t, desc=f"{name:18s}", unit="move", leave=False)
     for lo in range(0, e, args.batch):
         sl = slice(lo, min(lo + args.batch, e))
-        n = sl.stop - sl.start
-        depth = torch.from_numpy(walks["depth"][sl])
         pixels = torch.from_numpy(walks["pixels"][sl].astype(np.int64))
-        acts = torch.from_numpy(walks["actions"][sl].astype(np.int64))
-        tact = torch.from_numpy(walks["tactile"][sl])
         filt = built(sl) if callable(built) and not isinstance(built, tb.Filter) else built
         with torch.inference_mode():
-            filt.reset(depth)
-            curve[0] += metrics.success(filt.map_estimate(), pixels[:, 0]).sum().item()
-            # one action's moves at a time, as the environments step them: the filter may score all
-            # their readings in one model call (step_moves); update_ms is the time per move
-            for k0 in range(0, t, MOVES_PER_ACTION):
-                k1 = min(k0 + MOVES_PER_ACTION, t)
-                if name != "uniform":  # the no-information baseline never updates
-                    t0 = time.perf_counter()
-                    filt.step_moves(tact[:, k0:k1], acts[:, k0:k1])
-                    step_times.append((time.perf_counter() - t0) / (k1 - k0))
-                if k1 % MOVES_PER_ACTION == 0:
-                    est = filt.map_estimate()
-                    curve[k1 // MOVES_PER_ACTION] += metrics.success(est, pixels[:, k1]).sum().item()
-                bar.update(n * (k1 - k0))
+            out = tb.replay_walks(
+                filt,
+                torch.from_numpy(walks["depth"][sl]),
+                torch.from_numpy(walks["tactile"][sl]),
+                torch.from_numpy(walks["actions"][sl].astype(np.int64)),
+                states=pixels,
+                metrics=["success"],
+                moves_per_step=MOVES_PER_ACTION,
+            )
+            whole = out.moves % MOVES_PER_ACTION == 0  # records after a whole action (all, for walks)
+            succ = out.metrics["success"][:, whole].sum(dim=0).numpy()
+            curve[(out.moves[whole] // MOVES_PER_ACTION).numpy()] += succ
+            if not isinstance(filt, PriorOnly):  # the no-information baseline makes no updates to time
+                step_times.extend((out.seconds / out.moves.diff()).tolist())
+            # the filter is left at the walks' final beliefs
             truth = pixels[:, -1]
             est = filt.map_estimate()
             bel, lb = filt.belief, filt.log_belief
@@ -176,6 +195,7 @@ def run_filter(name: str, built, walks: dict, args: Args) -> dict:
             finals["entropy"].append(metrics.entropy(bel).numpy())
             for q, inside in metrics.calibration(bel, truth).items():
                 finals["cal"][q].append(inside.numpy())
+        bar.update((sl.stop - sl.start) * t)
     bar.close()
     cat = {k: np.concatenate(v) for k, v in finals.items() if k != "cal"}
     succ = cat["success"].astype(float)

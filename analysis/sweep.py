@@ -38,19 +38,24 @@ evaluations that need them. On a multi-node cluster every node needs this packag
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Annotated, Literal, get_args
 
-from analysis.evaluate import AGENTS, TASK_IDS
+import tyro
 
+from analysis.evaluate import AGENTS, TASK_IDS, Agent, Scene, Task
+from tactile_bayes.cli import ArgumentError, require, run
+
+PROG = "python -m analysis.sweep"
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = ("uncluttered", "cluttered", "mesh")
+SCENES = get_args(Scene)
 EVAL_SEED = 3_000_000_000  # training episodes are seeded below 2**31 (agents.ppo_belief.episode_seed)
 AGENT_FILES = {
     "ppo-belief": "agents/ppo_belief.py",
@@ -95,14 +100,23 @@ class Budget:
     """What every job of one sweep shares: the training budget and the evaluation size."""
 
     total_timesteps: int = 200_000
+    """environment steps per training run"""
     num_envs: int = 8
+    """training: parallel environments"""
     num_steps: int = 64
+    """training: steps per environment per PPO update"""
     eval_every: int = 25
+    """training: evaluate the policy every this many updates"""
     eval_episodes: int = 64
+    """training: episodes per evaluation during training"""
     final_eval_episodes: int = 200
+    """training: episodes of the final evaluation"""
     episodes: int = 10_000
+    """episodes per evaluation job"""
     eval_seed: int = EVAL_SEED
+    """seed of every evaluation job (never a training episode's seed)"""
     eval_num_envs: int = 8
+    """evaluation jobs: sub-environments of the vector env"""
 
 
 def train_dir(results: Path, agent: str, task: str, seed: int) -> Path:
@@ -380,64 +394,85 @@ def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None 
     return status
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m analysis.sweep",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    ap.add_argument("--agents", nargs="+", required=True, choices=AGENTS)
-    ap.add_argument("--tasks", nargs="+", required=True, choices=tuple(TASK_IDS))
-    ap.add_argument("--seeds", nargs="+", type=int, default=[1], help="training seeds")
-    ap.add_argument("--scenes", nargs="+", default=["uncluttered"], choices=SCENES)
-    ap.add_argument("--transition-noise", nargs="*", type=float, default=[], help="extra n_t levels")
-    ap.add_argument("--observation-noise", nargs="*", type=float, default=[], help="extra sigma levels")
-    ap.add_argument(
-        "--source",
-        default="trained",
-        choices=("trained", "shipped"),
-        help="evaluate the policies this sweep trains, or the shipped ones (no training)",
-    )
-    ap.add_argument("--backend", default="local", choices=("local", "ray"))
-    ap.add_argument("--address", default=None, help="Ray cluster address (e.g. auto, ray://host:10001)")
-    ap.add_argument("--workers", type=int, default=1, help="local backend: jobs at a time")
-    ap.add_argument("--results", type=Path, default=ROOT / "results" / "sweep")
-    ap.add_argument("--no-progress", action="store_true")
-    ap.add_argument("--dry-run", action="store_true", help="list the jobs and whether each is finished")
-    defaults = Budget()
-    for field in ("total_timesteps", "num_envs", "num_steps", "eval_every", "eval_episodes",
-                  "final_eval_episodes", "episodes", "eval_seed", "eval_num_envs"):  # fmt: skip
-        ap.add_argument(f"--{field.replace('_', '-')}", type=int, default=getattr(defaults, field))
-    return ap
+@dataclass
+class Args:
+    agents: tuple[Agent, ...]
+    """agents to train (except random-belief, which has no weights) and evaluate"""
+    tasks: tuple[Task, ...]
+    """tasks to train and evaluate on"""
+    seeds: tuple[int, ...] = (1,)
+    """training seeds"""
+    scenes: tuple[Scene, ...] = ("uncluttered",)
+    """scene presets every policy is evaluated on (the drawer only on its own)"""
+    transition_noise: tuple[float, ...] = ()
+    """extra transition-noise levels n_t to evaluate at (uncluttered, observation noise 0)"""
+    observation_noise: tuple[float, ...] = ()
+    """extra observation-noise levels sigma to evaluate at (uncluttered, transition noise 0)"""
+    source: Literal["trained", "shipped"] = "trained"
+    """evaluate the policies this sweep trains, or the shipped ones (no training)"""
+    backend: Literal["local", "ray"] = "local"
+    """run the jobs on this machine, or as Ray tasks"""
+    address: str | None = None
+    """Ray cluster address (e.g. auto, ray://host:10001); None: start a local Ray instance"""
+    workers: int = 1
+    """local backend: jobs at a time"""
+    results: Path = ROOT / "results" / "sweep"
+    """root of the results tree"""
+    progress: bool = True
+    """show a progress bar"""
+    dry_run: bool = False
+    """list the jobs and whether each is finished; run none"""
+    budget: Annotated[Budget, tyro.conf.OmitArgPrefixes] = Budget()
+    """the training budget and evaluation size every job shares"""
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = build_parser()
-    a = ap.parse_args(argv)
-    a.results = a.results.resolve()  # Ray workers do not share the driver's working directory
-    budget = Budget(**{k: getattr(a, k) for k in Budget.__dataclass_fields__})
-    for k, v in vars(budget).items():
-        if v < (0 if k == "eval_seed" else 1):
-            ap.error(f"--{k.replace('_', '-')}: expected an integer >= 1, got {v}")
-    if a.workers < 1:
-        ap.error(f"--workers: expected an integer >= 1, got {a.workers}")
+def check_args(a: Args) -> list[Job]:
+    """The sweep's jobs, or a :class:`tactile_bayes.cli.ArgumentError` naming the flag of a bad value."""
+    for flag in ("agents", "tasks", "seeds", "scenes"):
+        require(len(getattr(a, flag)) > 0, f"--{flag}: expected at least one value")
+    for f in fields(Budget):
+        v = getattr(a.budget, f.name)
+        low = 0 if f.name == "eval_seed" else 1
+        require(v >= low, f"--{f.name.replace('_', '-')}: expected an integer >= {low}, got {v}")
+    require(a.workers >= 1, f"--workers: expected an integer >= 1, got {a.workers}")
+    require(
+        all(0.0 <= x <= 1.0 for x in a.transition_noise),
+        f"--transition-noise: expected probabilities in [0, 1], got {list(a.transition_noise)}",
+    )
+    require(
+        all(0.0 <= x < float("inf") for x in a.observation_noise),
+        f"--observation-noise: expected finite standard deviations >= 0, got {list(a.observation_noise)}",
+    )
     try:
-        jobs = build_jobs(a.agents, a.tasks, a.seeds, a.scenes, a.transition_noise, a.observation_noise,
+        return build_jobs(a.agents, a.tasks, a.seeds, a.scenes, a.transition_noise, a.observation_noise,
                           a.source)  # fmt: skip
     except ValueError as err:
-        ap.error(str(err))
+        raise ArgumentError(str(err)) from err
+
+
+def run_sweep(a: Args) -> dict:
+    """Run (or with ``a.dry_run`` list) the jobs of ``a``; returns ``{job name: "done" | "skipped"}``."""
+    jobs = check_args(a)
+    results = Path(a.results).resolve()  # Ray workers do not share the driver's working directory
     if a.dry_run:
-        todo = to_run(jobs, a.results)
+        todo = to_run(jobs, results)
         for j in jobs:
             print(f"{'todo' if j in todo else 'done'}  {j.name}")
         return {}
     if a.backend == "ray":
-        status = run_ray(jobs, a.results, budget, a.address, progress=not a.no_progress)
+        status = run_ray(jobs, results, a.budget, a.address, progress=a.progress)
     else:
-        status = run_local(jobs, a.results, budget, a.workers, progress=not a.no_progress)
+        status = run_local(jobs, results, a.budget, a.workers, progress=a.progress)
     counts = {s: list(status.values()).count(s) for s in ("done", "skipped")}
-    print(f"sweep: {counts['done']} jobs run, {counts['skipped']} already finished; results in {a.results}")
+    print(f"sweep: {counts['done']} jobs run, {counts['skipped']} already finished; results in {results}")
     return status
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and run the sweep.
+
+    A bad value is one line on stderr and exit status 2 (:func:`tactile_bayes.cli.run`)."""
+    return run(run_sweep, Args, prog=PROG, argv=argv, description=__doc__.split("\n\n")[0])
 
 
 if __name__ == "__main__":

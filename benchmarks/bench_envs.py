@@ -20,13 +20,14 @@ Reports, per scene preset:
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import math
 import os
 import platform
 import sys
 import time
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -34,9 +35,12 @@ import torch
 
 import envs
 from envs import sim
-from envs.filters import filter_threads
-from envs.tabletop import MOVES_PER_ACTION
+from envs.core.env import make_core
+from envs.core.filters import filter_threads
+from envs.core.pipeline import MOVES_PER_ACTION
 from tactile_bayes import Filter
+from tactile_bayes.atomic import atomic_write
+from tactile_bayes.cli import require, run
 
 
 class NoOpFilter(Filter):
@@ -73,9 +77,10 @@ def _timed(fn, seconds: float, min_iters: int = 3) -> tuple[int, float]:
 
 
 def bare_physics(preset: str, num_envs: int, nthread: int, seconds: float) -> dict:
-    vec = envs.make_vec("TactileLocalization-v0", num_envs, scene=preset, nthread=nthread)
-    vec.reset(seed=0)
-    core = vec._core
+    # the environment's own batched core, its episodes set up (the filter plays no part here)
+    core = make_core("localization", num_envs=num_envs, nthread=nthread, scene=preset, filter="uniform")
+    for i in range(num_envs):
+        core.setup_episode(i, np.random.default_rng(i))
     models = [r.model for r in core.rows]
     states = np.stack([r.state for r in core.rows])
     k = core.substeps * MOVES_PER_ACTION
@@ -95,7 +100,7 @@ def bare_physics(preset: str, num_envs: int, nthread: int, seconds: float) -> di
     stepper = sim.Stepper(nthread=nthread)
     n, el = _timed(lambda: stepper.run(models, states, mocap), seconds)
     stepper.close()
-    vec.close()
+    core.close()
     steps = n * num_envs * k / el
     return {"physics_steps_per_s": steps, "agent_steps_per_s_limit": steps / k, "nthread": nthread}
 
@@ -207,15 +212,28 @@ def fidelity() -> dict:
     }
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--presets", default="uncluttered,cluttered,mesh")
-    p.add_argument("--num-envs", type=int, default=8)
-    p.add_argument("--nthread", type=int, default=min(8, os.cpu_count() or 1))
-    p.add_argument("--seconds", type=float, default=4.0, help="time per measurement")
-    p.add_argument("--fidelity", action="store_true", help="also measure physical fidelity (~1 minute)")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
+@dataclasses.dataclass
+class Args:
+    presets: str = "uncluttered,cluttered,mesh"
+    """scene presets to measure, comma-separated"""
+    num_envs: int = 8
+    """sub-environments of the vector env (and the batch of the filter-only measurement)"""
+    nthread: int = min(8, os.cpu_count() or 1)
+    """mujoco.rollout threads"""
+    seconds: float = 4.0
+    """time per measurement"""
+    fidelity: bool = False
+    """also measure physical fidelity (~1 minute)"""
+    json: str | None = None
+    """also write the report as JSON here"""
+
+
+def bench(args: Args) -> dict:
+    """Measure everything ``args`` asks for, print the table, write ``args.json``; returns the report."""
+    require(args.num_envs >= 1, f"--num-envs: expected an integer >= 1, got {args.num_envs}")
+    require(args.seconds > 0, f"--seconds: expected a time > 0, got {args.seconds}")
+    unknown = sorted(set(args.presets.split(",")) - set(envs.PRESETS))
+    require(not unknown, f"--presets: unknown preset(s) {unknown}; expected some of {list(envs.PRESETS)}")
     report = {
         "machine": {
             "cpus": os.cpu_count(),
@@ -271,10 +289,16 @@ def main(argv=None) -> int:
         report["fidelity"] = fidelity()
         print("fidelity:", json.dumps(report["fidelity"]), flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(report, f, indent=2)
-    return 0
+        atomic_write(args.json, (json.dumps(report, indent=2) + "\n").encode())
+    return report
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and measure."""
+    return run(
+        bench, Args, prog="python benchmarks/bench_envs.py", argv=argv, description=__doc__.split("\n\n")[0]
+    )
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

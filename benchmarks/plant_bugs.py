@@ -16,7 +16,6 @@ Exit status: 0 if every planted mutant was caught, 1 if any survived or could no
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import re
@@ -25,7 +24,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
+
+from tactile_bayes.cli import require, run
 
 REPO = Path(__file__).resolve().parents[1]
 ENV_TESTS = ("tests/test_task_definitions.py", "tests/test_envs_api.py")
@@ -54,28 +56,28 @@ MUTANTS = (
     # -- the five of issue 13 ---------------------------------------------------------------------------
     Mutant(
         "localization_epsilon_2",
-        "envs/tabletop.py",
-        ((r"(?m)^LOCALIZATION_EPSILON = 1\b", "LOCALIZATION_EPSILON = 2"),),
+        "envs/tasks/localization.py",
+        ((r"(?m)^EPSILON = 1\b", "EPSILON = 2"),),
         ENV_TESTS,
         "localisation reward at L1 <= 2",
     ),
     Mutant(
         "tabletop_default_max_steps_64",
-        "envs/tabletop.py",
-        ((r"(?s)(class TabletopEnv\(CoreEnv\):.*?max_steps: int = )32\b", r"\g<1>64"),),
+        "envs/core/pipeline.py",
+        ((r"default_max_steps: ClassVar\[int\] = 32\b", "default_max_steps: ClassVar[int] = 64"),),
         ENV_TESTS,
-        "TabletopEnv's default horizon 32 -> 64",
+        "the tabletop tasks' default horizon 32 -> 64 (the drawer sets its own)",
     ),
     Mutant(
         "weights_checksum_disabled",
-        "tactile_bayes/pretrained.py",
+        "tactile_bayes/pretrained_format.py",
         ((r"if [^\n]*weights_sha256[^\n]*digest[^\n]*:", "if False:"),),
         PRETRAINED_TESTS,
         "the weights_sha256 comparison never fires",
     ),
     Mutant(
         "missing_checksum_accepted",
-        "tactile_bayes/pretrained.py",
+        "tactile_bayes/pretrained_format.py",
         ((r'if config\.get\("weights_sha256"\) is None:', "if False:"),),
         PRETRAINED_TESTS,
         "a config without weights_sha256 loads unchecked (needs issue 10's 'require the checksum')",
@@ -88,11 +90,11 @@ MUTANTS = (
     ),
     Mutant(
         "finger1_copies_finger0",
-        "envs/tabletop.py",
+        "envs/core/pipeline.py",
         (
             (
-                r"qv_idx = \[lay\.state_qvel\(dof\) for dof in lay\.finger_dof\]",
-                "qv_idx = [lay.state_qvel(lay.finger_dof[0])] * 2",
+                r"qv_idx = np\.array\(\[base\.state_qvel\(dof\) for dof in base\.finger_dof\]\)",
+                "qv_idx = np.array([base.state_qvel(base.finger_dof[0])] * 2)",
             ),
             (r"(?m)^(\s*)(readings = [^\n]*\n)", r"\g<1>\g<2>\g<1>readings[..., 1] = readings[..., 0]\n"),
         ),
@@ -102,58 +104,59 @@ MUTANTS = (
     # -- others of the same kind ------------------------------------------------------------------------
     Mutant(
         "fingers_swapped",
-        "envs/tabletop.py",
-        ((r"for dof in lay\.finger_dof\]", "for dof in lay.finger_dof[::-1]]"),),
+        "envs/core/pipeline.py",
+        ((r"for dof in base\.finger_dof\]", "for dof in base.finger_dof[::-1]]"),),
         TACTILE_TESTS,
         "channel 0 reads finger 1 and channel 1 finger 0",
     ),
     Mutant(
         "tactile_sign_flipped",
-        "envs/tabletop.py",
+        "envs/core/pipeline.py",
         ((r"np\.clip\(r, -TACTILE_LIMIT", "np.clip(-r, -TACTILE_LIMIT"),),
         TACTILE_TESTS,
         "joint velocities reported with the opposite sign",
     ),
     Mutant(
         "navigation_epsilon_4",
-        "envs/tabletop.py",
-        ((r"(?m)^NAVIGATION_EPSILON = 3\b", "NAVIGATION_EPSILON = 4"),),
+        "envs/tasks/navigation.py",
+        ((r"(?m)^EPSILON = 3\b", "EPSILON = 4"),),
         ENV_TESTS,
     ),
     Mutant(
         "navigation_epsilon_2",
-        "envs/tabletop.py",
-        ((r"(?m)^NAVIGATION_EPSILON = 3\b", "NAVIGATION_EPSILON = 2"),),
+        "envs/tasks/navigation.py",
+        ((r"(?m)^EPSILON = 3\b", "EPSILON = 2"),),
         ENV_TESTS,
     ),
     Mutant(
         "no_termination_on_success",
-        "envs/tabletop.py",
-        ((r"terminated\[i\] = success\b", "terminated[i] = False"),),
+        "envs/tasks/localization.py",
+        ((r"return float\(success\), success\b", "return float(success), False"),),
         ENV_TESTS,
+        "a localised episode does not end",
     ),
     Mutant(
         "truncation_one_step_late",
-        "envs/tabletop.py",
+        "envs/core/pipeline.py",
         ((r"row\.steps >= self\.max_steps", "row.steps > self.max_steps"),),
         ENV_TESTS,
     ),
     Mutant(
         "image_edge_off_by_one",
-        "envs/tabletop.py",
+        "envs/core/pipeline.py",
         ((r"inside = \(\(p >= 0\) & \(p < n\)\)", "inside = ((p >= 0) & (p <= n))"),),
         ENV_TESTS,
         "column/row 64 counted as on the image",
     ),
     Mutant(
         "drawer_default_max_steps_32",
-        "envs/drawer.py",
+        "envs/tasks/drawer.py",
         ((r"(?m)^MAX_STEPS = 16\b", "MAX_STEPS = 32"),),
         DRAWER_TESTS,
     ),
     Mutant(
         "drawer_open_threshold_2cm",
-        "envs/drawer.py",
+        "envs/tasks/drawer.py",
         ((r"(?m)^OPEN_THRESHOLD = 0\.05\b", "OPEN_THRESHOLD = 0.02"),),
         DRAWER_TESTS,
     ),
@@ -165,7 +168,7 @@ MUTANTS = (
     ),
     Mutant(
         "default_filter_not_the_shipped_one",
-        "envs/filters.py",
+        "envs/core/filters.py",
         ((r'DEFAULT_PREFERENCE = \("tabletop", ', "DEFAULT_PREFERENCE = ("),),
         SHIPPED_TESTS,
         "the environments silently default to a weaker filter",
@@ -246,22 +249,28 @@ def _plant(path: Path, mutant: Mutant) -> str | None:
     return None
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--only", nargs="*", help="mutant names to run (default: all)")
-    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
-    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
-    ap.add_argument("--keep", action="store_true", help="keep the temporary copy")
-    args = ap.parse_args(argv)
+@dataclasses.dataclass
+class Args:
+    only: tuple[str, ...] = ()
+    """mutant names to run (default: all; see --list)"""
+    list: bool = False
+    """list the mutants and exit"""
+    timeout: float = 300.0
+    """seconds per test run"""
+    keep: bool = False
+    """keep the temporary copy"""
+
+
+def plant_all(args: Args) -> int:
+    """Run the mutants ``args`` selects; returns the exit status (0: every planted mutant was caught)."""
     if args.list:
         for m in MUTANTS:
             print(f"{m.name:40s} {m.file:45s} {m.note}")
         return 0
     chosen = [m for m in MUTANTS if not args.only or m.name in args.only]
-    unknown = set(args.only or ()) - {m.name for m in MUTANTS}
-    if unknown:
-        print(f"unknown mutant(s) {sorted(unknown)}; see --list", file=sys.stderr)
-        return 2
+    unknown = set(args.only) - {m.name for m in MUTANTS}
+    require(not unknown, f"--only: unknown mutant(s) {sorted(unknown)}; see --list")
+    require(args.timeout > 0, f"--timeout: expected seconds > 0, got {args.timeout}")
 
     tmp = Path(tempfile.mkdtemp(prefix="plant_bugs_"))
     copy = tmp / "repo"
@@ -303,6 +312,12 @@ def main(argv=None) -> int:
             print(f"copy kept at {copy}")
         else:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and plant."""
+    return run(plant_all, Args, prog="python benchmarks/plant_bugs.py", argv=argv,
+               description=__doc__.split("\n\n")[0])  # fmt: skip
 
 
 if __name__ == "__main__":

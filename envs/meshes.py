@@ -22,19 +22,18 @@ wall fill the inside (measured on revolved bowls: 17-40% of the parts' volume la
 axis-aligned cuts separate exactly.
 
 Decomposition is slow (seconds per mesh), so the parts are shipped in ``envs/assets/meshes/*.npz``
-and loading never runs CoACD. ``python -m envs.meshes --rebuild`` regenerates them. Each file records
+and loading never runs CoACD. ``python -m analysis.build_meshes --rebuild`` regenerates them. Each file records
 ``GENERATOR_VERSION`` and a hash of the generated mesh, so a stale asset is detected at load time.
 
 User meshes go through :func:`user_mesh_asset`, which decomposes them once (with a progress line on
 stderr: it takes seconds to a minute) and caches the result in ``<cache>/meshes/user_<hash>.npz``, where
 ``<cache>`` is ``$TACTILE_BAYES_CACHE`` (default ``~/.cache/tactile_bayes``) and the hash covers the mesh
 and the decomposition settings. Deleting cache files is always safe (they are rebuilt on next use);
-``python -m envs.meshes --clear-cache`` deletes them all.
+``python -m analysis.build_meshes --clear-cache`` deletes them all.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import os
@@ -52,7 +51,7 @@ from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError
 
 # Bump whenever a generator, the prism builder or the default decomposition settings change: the
-# shipped assets then fail to load until ``python -m envs.meshes --rebuild`` is run.
+# shipped assets then fail to load until ``python -m analysis.build_meshes --rebuild`` is run.
 GENERATOR_VERSION = "tabletop-meshes-1"
 ASSET_FORMAT = 1
 ASSET_DIR = Path(__file__).resolve().parent / "assets" / "meshes"
@@ -770,16 +769,18 @@ def load_asset(path: str | Path, name: str | None = None) -> MeshAsset:
     Raises:
         FileNotFoundError: no file at ``path``.
         ValueError: unreadable, incomplete, made by another ``GENERATOR_VERSION``, or holding
-            another mesh; ``python -m envs.meshes --rebuild`` regenerates the shipped set.
+            another mesh; ``python -m analysis.build_meshes --rebuild`` regenerates the shipped set.
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"mesh asset {path} is missing; run `python -m envs.meshes --rebuild`")
+        raise FileNotFoundError(
+            f"mesh asset {path} is missing; run `python -m analysis.build_meshes --rebuild`"
+        )
     asset, meta = read_asset_file(path)
     if meta["generator_version"] != GENERATOR_VERSION:
         raise ValueError(
             f"mesh asset {path} was made by generator {meta['generator_version']!r}, this code is "
-            f"{GENERATOR_VERSION!r}; run `python -m envs.meshes --rebuild`"
+            f"{GENERATOR_VERSION!r}; run `python -m analysis.build_meshes --rebuild`"
         )
     if name is not None and meta["name"] != name:
         raise ValueError(f"mesh asset {path} holds mesh {meta['name']!r}, expected {name!r}")
@@ -800,6 +801,26 @@ def load_mesh(name: str) -> MeshAsset:
 def mesh_library() -> list[MeshAsset]:
     """All 20 shipped meshes, in ``MESH_NAMES`` order."""
     return [load_mesh(n) for n in MESH_NAMES]
+
+
+def stale_assets(names: Sequence[str] | None = None) -> list[str]:
+    """The shipped meshes (default all, in ``MESH_NAMES`` order) whose asset file is missing, unreadable,
+    or not what the generator makes today (another ``GENERATOR_VERSION`` or mesh hash)."""
+    names = list(MESH_NAMES if names is None else names)
+    for n in names:
+        _check_name(n)
+    stale = []
+    for n in names:
+        try:
+            _, meta = read_asset_file(asset_path(n))
+            ok = meta["generator_version"] == GENERATOR_VERSION and meta["mesh_hash"] == mesh_hash(
+                generate_mesh(n)
+            )
+        except (OSError, ValueError, KeyError):
+            ok = False
+        if not ok:
+            stale.append(n)
+    return stale
 
 
 def build_asset(name: str, **settings) -> MeshAsset:
@@ -1118,57 +1139,3 @@ def add_mesh_to_body(
         g.rgba = rgba_arr
         geoms.append(g)
     return geoms
-
-
-# --------------------------------------------------------------------------------------------------
-# Command line
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m envs.meshes", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--rebuild", action="store_true", help="regenerate and decompose the shipped meshes")
-    parser.add_argument("--only", nargs="*", default=None, metavar="NAME", help="restrict --rebuild to these")
-    parser.add_argument(
-        "--check", action="store_true", help="check the shipped assets against the generators"
-    )
-    parser.add_argument("--out", default=str(ASSET_DIR), help="output folder for --rebuild")
-    parser.add_argument(
-        "--clear-cache",
-        action="store_true",
-        help=f"delete the cached decompositions of user meshes (under ${CACHE_ENV}, default ~/.cache/tactile_bayes)",
-    )
-    args = parser.parse_args(argv)
-    if not (args.rebuild or args.check or args.clear_cache):
-        parser.print_help()
-        return 2
-    if args.clear_cache:
-        removed = clear_cache()
-        print(f"removed {len(removed)} cached decomposition(s) from {cache_dir() / 'meshes'}")
-    if args.rebuild:
-        rebuild(args.only, out_dir=args.out)
-    if args.check:
-        stale = []
-        total = 0
-        for n in MESH_NAMES:
-            path = asset_path(n)
-            total += path.stat().st_size if path.exists() else 0
-            try:
-                _, meta = read_asset_file(path)
-                ok = meta["generator_version"] == GENERATOR_VERSION and meta["mesh_hash"] == mesh_hash(
-                    generate_mesh(n)
-                )
-            except (OSError, ValueError):
-                ok = False
-            if not ok:
-                stale.append(n)
-        print(
-            f"{len(MESH_NAMES) - len(stale)}/{len(MESH_NAMES)} assets current, {total / 1024:.0f} KiB in all"
-        )
-        if stale:
-            print("stale or missing: " + ", ".join(stale))
-            return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,7 +2,8 @@
 
 :class:`SimulatedObservationModel` is an *upper reference*, not a deployable filter. It needs the
 simulator and the exact scene (object poses, shapes), which a robot never has; a model conditioned on
-the depth image alone can at best approach it. ``analysis.filter_eval`` runs it as ``oracle``.
+the depth image alone can at best approach it. ``analysis.filter_eval`` runs it as ``oracle``;
+``analysis.oracle`` fits its noise model and scores the filter with it on recorded walks.
 
 **Expected readings.** For every scene ``b``, direction ``a`` and pixel ``(r, c)``, ``E[b, a, r, c]``
 ``(tau, 2)`` is the reading (both fingers' joint velocities, rad/s) recorded while the hand *arrives* at
@@ -16,19 +17,14 @@ at rest in free space, as a walk's start pixel does.
 
 **Sweep cost.** One scene is ``4 * N`` lines of ``N + SWEEP_LEAD_IN`` moves of
 ``substeps_per_move(tau)`` physics steps: for ``N = 64``, ``tau = 16``, 256 lines x 68 moves x 16 steps =
-279 k physics steps, all in one batched rollout per chunk. Measured on this project's 2-core CPU machine
-while other jobs shared it: 1.95 s per uncluttered scene (48 scenes in 94 s, ``nthread=0``), 2.30 s per
-cluttered and 4.38 s per mesh scene (mesh collisions cost more); with the default ``nthread=2``, 1.9 to
-3.2 s per uncluttered scene depending on the other load (2.13 s over 100 scenes). The time of the last
-build is in :attr:`SimulatedObservationModel.sweep_seconds`.
+279 k physics steps, all in one batched rollout per chunk (mesh scenes cost more per step). The time of
+the last build is in :attr:`SimulatedObservationModel.sweep_seconds`.
 
 **Likelihood.** A random walk's reading at its true pixel differs from the straight sweep's there: the
 fingers' state depends on the path. A finger dragged over an object trails behind the hand (it is 15.5
-cm long: 20 degrees of deflection put its tip 5 px back) and rings for ~0.15 s after snapping off an
+cm long: 20 degrees of deflection put its tip 5 px back) and rings for a while after snapping off an
 edge, so the sweep's readings at a free pixel downstream of an object show a release that a walk
-arriving there from elsewhere never sees, and vice versa. Measured on 48 uncluttered walks (7680 moves):
-on the 15 % of moves with contact, the median relative error ``|o - E| / |E|`` is 0.75 (0.57 when the
-previous move had the same direction, 1.0 after a turn). The likelihood therefore has, per move, a
+arriving there from elsewhere never sees, and vice versa. The likelihood therefore has, per move, a
 chance ``rho`` that the reading has nothing to do with the sweep's at that pixel, and per sample a
 two-component zero-mean Gaussian mixture for the residual ``e = o - E[b, a, s]``:
 
@@ -38,48 +34,18 @@ two-component zero-mean Gaussian mixture for the residual ``e = o - E[b, a, s]``
 
 where ``sigma_o`` is the environment's ``observation_noise`` (added to every reading). The move-level
 ``rho`` bounds what a mismatch costs: no pixel scores more than ``beta log(1 / rho)`` below a pixel the
-sweep found free. The 2 tau samples of a move, and consecutive moves, are far from independent, so the
-summed log-density overcounts the evidence; ``beta < 1`` is the fitted correction (a power likelihood).
-With transition noise ``n`` the reading comes from the move actually made, not the one commanded, so the
-model marginalises over it: ``log f_O(o | s, a) = log sum_d w_d exp(L_d(s))`` with ``w_a = 1 - n`` and
-``w_d = n / 3`` otherwise (a state-independent prior over the direction moved, an approximation of the
-exact ``p(d | s_t, a)``); with ``n = 0`` it is ``L_a(s)``.
+sweep found free (without it, a path-dependent mismatch over a whole move swamps the evidence of every
+other move). The 2 tau samples of a move, and consecutive moves, are far from independent, so the
+summed log-density overcounts the evidence; ``beta < 1``, :attr:`NoiseModel.likelihood_scale`, is the
+fitted correction (a power likelihood, the project's likelihood temperature). With transition noise
+``n`` the reading comes from the move actually made, not the one commanded, so the model marginalises
+over it: ``log f_O(o | s, a) = log sum_d w_d exp(L_d(s))`` with ``w_a = 1 - n`` and ``w_d = n / 3``
+otherwise (a state-independent prior over the direction moved, an approximation of the exact
+``p(d | s_t, a)``); with ``n = 0`` it is ``L_a(s)``.
 
-The per-sample mixture alone (no ``rho``; a grid over ``sigma`` in {0.01, 0.05}, ``sigma_w`` in {1, 4},
-``w`` in {0.02, 0.1, 0.3}, ``beta`` in {0.03, 0.1, 0.3}) was worse than no information at every point:
-its best mean NLL on the fitting walks was 10.1 nats against the uniform prior's log 4096 = 8.3, since a
-path-dependent mismatch of ~10 rad/s over a whole move swamps the evidence of every other move.
-
-**Fitted numbers** (:data:`DEFAULT_NOISE`, by :func:`fit_noise_model`: Nelder-Mead on the filter's mean
-log score over all moves, 100 evaluations from :data:`FIT_START`; ``python -m envs.oracle fit --scene
-uncluttered --episodes 48 --seed 500000 --max-evaluations 100``). On the 48 fitting walks (seeds
-500000..500047) the mean NLL of the true pixel over all 160 moves went from 7.14 to 4.89 nats:
-
-    sigma = 0.00137 rad/s   (walks repeat the sweep's free-space zeros and straight-on contacts closely)
-    w = 0.00651, sigma_w = 0.702 rad/s
-    rho = 0.154             (15 % of moves read something unrelated to the sweep at the true pixel)
-    beta = 0.0392           (a move's 32 samples carry the evidence of ~1.3 independent ones)
-
-The optimum is flat: halving or doubling ``beta``, ``rho`` from 0.05 to 0.4, or ``sigma`` up to 0.01 moves
-the held-out mean NLL by < 0.15 nats on uncluttered and cluttered scenes (``sigma = 0.01`` costs 0.55 on
-mesh scenes).
-
-Held out, the histogram filter with the exact motion model after 160 moves (``filter_scores``; "touched"
-= some reading above 0.5 rad/s; coverage = share of all moves whose true cell lies in the belief's 50 /
-90 / 95 % highest-density region):
-
-    preset       walks (seeds)     success  touched: success   mean NLL  final NLL  coverage 50/90/95
-    uncluttered  100 (800000..)    0.61     59: 0.983          4.84      3.00       0.63 / 0.92 / 0.99
-    uncluttered   48 (600000..)    0.688    34: 0.971          5.09      2.16       0.61 / 0.93 / 0.99
-    cluttered     24 (600000..)    0.917    22: 1.000          3.05      0.56       0.74 / 0.99 / 1.00
-    mesh          24 (600000..)    0.875    22: 0.955          4.69      0.93       0.75 / 0.93 / 0.95
-
-(the first row: ``python -m envs.oracle evaluate --scene uncluttered --episodes 100 --seed 800000``). The
-credible regions hold the truth at least as often as they claim: the filter is calibrated to slightly
-under-confident, not overconfident. Walks that never touch an object cannot be localised by any tactile
-model (their belief stays spread over the free space consistent with the path), which bounds the success
-of a random walk. On mesh scenes a smaller ``beta`` (0.02) has a lower mean NLL (3.78) at the same
-success: their readings differ more from a sweep's and some mid-walk beliefs are confidently wrong.
+**Noise model.** :data:`DEFAULT_NOISE` was fitted by :func:`analysis.oracle.fit_noise_model` on random
+walks; the command, the fitted values and the filter's scores with them are in REPRODUCTION.md ("The
+simulator oracle").
 """
 
 from __future__ import annotations
@@ -97,7 +63,17 @@ import torch
 from torch import nn
 
 from tactile_bayes.actions import ACTION_NAMES, MOVE_DELTAS, NUM_MOVES
-from tactile_bayes.checks import as_tensor, check_action, check_finite, check_float, check_image, check_shape
+from tactile_bayes.checks import (
+    as_tensor,
+    check_action,
+    check_finite,
+    check_float,
+    check_image,
+    check_int,
+    check_prob,
+    check_shape,
+    check_sigma,
+)
 
 from . import sim
 from .scene import Scene
@@ -126,17 +102,18 @@ class NoiseModel:
         outlier_sigma: standard deviation of the wide component, rad/s (``> sigma``).
         move_outlier: ``rho``, the probability that a whole move's reading is unrelated to the sweep's at
             that pixel (the fingers' state there depends on the path), in (0, 1).
-        evidence_weight: ``beta`` in (0, 1], the power applied to the move's likelihood.
+        likelihood_scale: ``beta`` in (0, 1], the power applied to the move's likelihood (the
+            likelihood temperature; the filter's own ``likelihood_scale`` multiplies on top of it).
     """
 
     sigma: float
     outlier_weight: float
     outlier_sigma: float
     move_outlier: float
-    evidence_weight: float
+    likelihood_scale: float
 
     def __post_init__(self):
-        for name in ("sigma", "outlier_weight", "outlier_sigma", "move_outlier", "evidence_weight"):
+        for name in ("sigma", "outlier_weight", "outlier_sigma", "move_outlier", "likelihood_scale"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
                 raise TypeError(f"NoiseModel.{name}: expected a number, got {type(v).__name__}")
@@ -154,9 +131,9 @@ class NoiseModel:
                 f"NoiseModel.outlier_sigma: expected a standard deviation > sigma = {self.sigma}, "
                 f"got {self.outlier_sigma}"
             )
-        if not 0 < self.evidence_weight <= 1:
+        if not 0 < self.likelihood_scale <= 1:
             raise ValueError(
-                f"NoiseModel.evidence_weight: expected a power in (0, 1], got {self.evidence_weight}"
+                f"NoiseModel.likelihood_scale: expected a power in (0, 1], got {self.likelihood_scale}"
             )
 
     def sample_log_density(self, residual: torch.Tensor, extra_variance: float = 0.0) -> torch.Tensor:
@@ -182,23 +159,19 @@ class NoiseModel:
         """``beta * log[(1 - rho) exp(S(s)) + rho exp(S_0)]``: ``S(s)`` the pixel's sum, ``S_0`` free space's."""
         a = s_pixel + math.log1p(-self.move_outlier)
         b = s_free + math.log(self.move_outlier)
-        return self.evidence_weight * torch.logaddexp(a, b)
+        return self.likelihood_scale * torch.logaddexp(a, b)
 
     def free_log_likelihood(self, s_free: torch.Tensor) -> torch.Tensor:
         """``beta * S_0``: :meth:`combine` where the sweep read free space (``S(s) = S_0``), exactly."""
-        return self.evidence_weight * s_free
+        return self.likelihood_scale * s_free
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
 
-# Where fit_noise_model starts (a loose guess: 0.05 rad/s core, 4 rad/s tails, a quarter of the evidence).
-FIT_START = NoiseModel(
-    sigma=0.05, outlier_weight=0.05, outlier_sigma=4.0, move_outlier=0.05, evidence_weight=0.25
-)
-# Fitted by fit_noise_model on 48 uncluttered walks (module docstring), rounded to 3 significant digits.
+# Fitted by analysis.oracle.fit_noise_model (command and fit in REPRODUCTION.md), to 3 significant digits.
 DEFAULT_NOISE = NoiseModel(
-    sigma=0.00137, outlier_weight=0.00651, outlier_sigma=0.702, move_outlier=0.154, evidence_weight=0.0392
+    sigma=0.00137, outlier_weight=0.00651, outlier_sigma=0.702, move_outlier=0.154, likelihood_scale=0.0392
 )
 
 
@@ -229,17 +202,13 @@ def sweep_paths(n: int, lead_in: int = SWEEP_LEAD_IN) -> np.ndarray:
     )
 
 
-def _plane(pixels: np.ndarray, camera: sim.Camera) -> np.ndarray:
-    # the environment's own affine map onto the hand's plane (TabletopCore._pixel_to_world_plane)
-    c, p = camera.principal, camera.pitch(sim.HAND_HEIGHT)
-    return np.stack([(pixels[..., 1] - c) * p, -(pixels[..., 0] - c) * p], axis=-1)
-
-
 def _free_lead_in(model, data, lay, camera: sim.Camera, n: int, lead_in: int) -> int:
     """The smallest lead-in ``>= lead_in`` (in steps of 4) whose every sweep start leaves the fingers free."""
+    from .tasks.tabletop import hand_plane
+
     for k in range(lead_in, _MAX_LEAD_IN + 1, 4):
         starts = sweep_paths(n, k)[:, :, 0].reshape(-1, 2)
-        world = _plane(starts.astype(np.float64), camera)
+        world = hand_plane(starts.astype(np.float64), camera)
         ok = True
         for x, y in world:
             sim.set_hand(model, data, lay, (x, y, sim.HAND_HEIGHT))
@@ -265,17 +234,18 @@ def sweep_expected_readings(
     """``(B, 4, N, N, tau, 2)`` float32: ``E[b, a, r, c]``, the reading arriving at ``(r, c)`` moving in ``a``.
 
     ``models`` are compiled tabletop models (``envs.sim.scene_spec`` or an environment's own). Every line
-    of every model runs as one rollout of a batched :class:`envs.sim.Stepper`; the mocap path, sampling and
-    saturation are those of ``TabletopCore.step``. Raises ``RuntimeError`` if MuJoCo went unstable on a
-    line (non-finite state, an automatic reset, or the hand off its path by more than
-    ``sim.MAX_TRACKING_ERROR_PX``).
+    of every model runs as one rollout of a batched :class:`envs.sim.Stepper`; the mocap path, sampling,
+    saturation and sim-failure checks are the environment's own (:mod:`envs.core.pipeline`). Raises
+    ``RuntimeError`` if MuJoCo went unstable on a line (non-finite state, an automatic reset, or the hand
+    off its path by more than ``sim.MAX_TRACKING_ERROR_PX``).
     """
-    from .tabletop import TACTILE_LIMIT  # tabletop imports nothing from here; avoid a cycle at import time
+    # imported here: envs.core is heavy to import
+    from .core.pipeline import TACTILE_LIMIT, move_targets, reading_indices
+    from .tasks.tabletop import hand_plane
 
     n, b = int(image_size), len(models)
     camera = sim.Camera(n)
     k = sim.substeps_per_move(tau)
-    every = k // tau
     layouts, datas = [], []
     for i, m in enumerate(models):
         try:
@@ -288,17 +258,14 @@ def sweep_expected_readings(
     )
     paths = sweep_paths(n, lead)  # (4, N, P, 2)
     moves = paths.shape[2] - 1
-    world = _plane(paths.astype(np.float64), camera)  # (4, N, P, 2)
-    frac = (np.arange(1, k + 1) / k)[None, None, None, :, None]
-    seg = (world[:, :, 1:] - world[:, :, :-1])[:, :, :, None, :]
-    vel = seg / (k * sim.TIMESTEP)
-    target = world[:, :, :-1, None, :] + frac * seg + sim.WELD_LEAD * vel  # (4, N, moves, k, 2)
+    world = hand_plane(paths.astype(np.float64), camera)  # (4, N, P, 2)
+    commanded, target = move_targets(world, k)  # (4, N, moves, k, 2) each
     mocap_lines = np.empty((NUM_MOVES * n, moves * k, 3))
     mocap_lines[..., :2] = target.reshape(NUM_MOVES * n, moves * k, 2)
     mocap_lines[..., 2] = sim.HAND_HEIGHT
-    commanded = (world[:, :, :-1, None, :] + frac * seg).reshape(NUM_MOVES * n, moves * k, 2)
-    # sample j of move m is the state after step m k + (j + 1) every - 1 (TabletopCore.step); only the image moves
-    sample_idx = np.arange(lead, moves)[:, None] * k + (np.arange(tau)[None, :] + 1) * every - 1  # (N, tau)
+    commanded = commanded.reshape(NUM_MOVES * n, moves * k, 2)
+    # the samples of the moves that arrive on the image (the lead-in's are not kept)
+    sample_idx = reading_indices(k, tau, moves)[lead:]  # (N, tau)
 
     # initial states: hand at rest at each line's start (as set_hand places a walk's start)
     lines = []  # (model index, line index within 4N)
@@ -343,27 +310,19 @@ def sweep_expected_readings(
 
 
 def _check_sweep(out, states0, commanded, lay, pitch: float, lines, n: int) -> None:
-    nstep = out.shape[1]
-    expected_t = states0[:, :1] + np.arange(1, nstep + 1)[None] * sim.TIMESTEP
+    """The environment's sim-failure checks on a chunk of sweep lines; a ``RuntimeError`` naming the first."""
+    from .core.pipeline import max_error_px, rollout_failures
+
     hq = lay.state_qpos(lay.hand_qpos)
-    bad_finite = ~np.isfinite(out).all(axis=(1, 2))
-    bad_time = np.abs(out[:, :, 0] - expected_t).max(axis=1) > 0.5 * sim.TIMESTEP
-    err = np.linalg.norm(out[:, :, hq : hq + 2] - commanded, axis=-1)
-    bad_track = np.where(np.isfinite(err), err, np.inf).max(axis=1) / pitch > sim.MAX_TRACKING_ERROR_PX
-    bad = bad_finite | bad_time | bad_track
-    if bad.any():
-        j = int(np.flatnonzero(bad)[0])
-        scene, line = lines[j]
-        if bad_finite[j]:
-            what = "a non-finite state"
-        elif bad_time[j]:
-            what = "an instability reset"
-        else:
-            what = f"the hand leaving its path by more than {sim.MAX_TRACKING_ERROR_PX} px"
+    err = max_error_px(np.linalg.norm(out[:, :, hq : hq + 2] - commanded, axis=-1), pitch)
+    failures = rollout_failures(out, states0[:, 0], err, sim.MAX_TRACKING_ERROR_PX)
+    bad = [j for j, f in enumerate(failures) if f is not None]
+    if bad:
+        scene, line = lines[bad[0]]
         a, l = divmod(line, n)
         raise RuntimeError(
-            f"sweep: MuJoCo failed on scene {scene}, direction {ACTION_NAMES[a]}, line {l} ({what}); "
-            f"{int(bad.sum())} line(s) of this chunk failed"
+            f"sweep: MuJoCo failed on scene {scene}, direction {ACTION_NAMES[a]}, line {l} ({failures[bad[0]]}); "
+            f"{len(bad)} line(s) of this chunk failed"
         )
 
 
@@ -427,12 +386,8 @@ class SimulatedObservationModel(nn.Module):
         if not isinstance(noise, NoiseModel):
             raise TypeError(f"noise: expected an envs.oracle.NoiseModel, got {type(noise).__name__}")
         self.noise = noise
-        self.observation_noise = _nonneg(observation_noise, "observation_noise")
-        self.transition_noise = _nonneg(transition_noise, "transition_noise")
-        if self.transition_noise > 1:
-            raise ValueError(
-                f"transition_noise: expected a probability in [0, 1], got {self.transition_noise}"
-            )
+        self.observation_noise = check_sigma(observation_noise, "observation_noise")
+        self.transition_noise = check_prob(transition_noise, "transition_noise")
         if not isinstance(check_images, bool):
             raise TypeError(f"check_images: expected a bool, got {type(check_images).__name__}")
         self.check_images = check_images
@@ -441,9 +396,9 @@ class SimulatedObservationModel(nn.Module):
         self.register_buffer("expected", flat)
         self.register_buffer("depth", d.to(torch.float32).clone())
         # Sparse layout: most pixels' expected reading is free space (analytically 0, ~1e-15 in MuJoCo), and
-        # they all share one likelihood value per move. Only the others (~22 % in the uncluttered preset)
-        # are stored and evaluated, entries sorted by (episode, direction, pixel); ptr[b * 4 + a] is where
-        # (b, a)'s entries start. A free pixel's E is taken as 0, which moves its log-likelihood by at most
+        # they all share one likelihood value per move. Only the others are stored and evaluated, entries
+        # sorted by (episode, direction, pixel); ptr[b * 4 + a] is where (b, a)'s entries start. A free
+        # pixel's E is taken as 0, which moves its log-likelihood by at most
         # beta * 2 tau * NULL_READING * max|d log p / de| nats: 0.004 at DEFAULT_NOISE (max 2830 s/rad).
         live = flat.abs().amax(dim=-1).reshape(b * NUM_MOVES, h * w) > NULL_READING
         counts = live.sum(dim=1)
@@ -478,7 +433,7 @@ class SimulatedObservationModel(nn.Module):
         d = check_image(depth, batch=len(models), name="depth")
         if d.shape[1] != d.shape[2]:
             raise ValueError(f"depth: expected square images (B, N, N), got {tuple(d.shape)}")
-        tau = _pos_int(tau, "tau")
+        tau = check_int(tau, "tau", 1)
         t0 = time.perf_counter()
         e = sweep_expected_readings(models, image_size=d.shape[1], tau=tau, nthread=nthread, lead_in=lead_in)
         seconds = time.perf_counter() - t0
@@ -493,7 +448,7 @@ class SimulatedObservationModel(nn.Module):
         """Build and sweep a model of each explicit :class:`envs.Scene` (exact depth, no depth noise)."""
         if isinstance(scenes, Scene) or not isinstance(scenes, Sequence) or not scenes:
             raise TypeError("scenes: expected a non-empty sequence of envs.Scene, one per episode")
-        camera = sim.Camera(_pos_int(image_size, "image_size"))
+        camera = sim.Camera(check_int(image_size, "image_size", 1))
         models, depth = [], []
         for i, s in enumerate(scenes):
             if not isinstance(s, Scene):
@@ -523,14 +478,14 @@ class SimulatedObservationModel(nn.Module):
     ) -> SimulatedObservationModel:
         """The episodes an environment starts with ``reset(seed=s)`` for each ``s`` in ``seeds``.
 
-        Episode ``i``'s scene and depth image are rebuilt by the environment's own
-        ``TabletopCore.setup_episode`` from ``gymnasium.utils.seeding.np_random(seeds[i])``, as
+        Episode ``i``'s scene and depth image are rebuilt by the environment's own ``setup_episode`` (of a
+        walk core of the tabletop task) from ``gymnasium.utils.seeding.np_random(seeds[i])``, as
         ``env.reset(seed=...)`` and ``analysis.walks.generate_walks`` draw them; ``scene`` (a preset name or
         an :class:`envs.Scene`), ``image_size``, ``tau`` and ``depth_noise`` must be the walks' own.
         """
         from gymnasium.utils import seeding
 
-        from .tabletop import TabletopCore
+        from .tasks.tabletop import TabletopCore
 
         if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) == 0:
             raise TypeError(f"seeds: expected a non-empty sequence of non-negative integers, got {seeds!r}")
@@ -663,224 +618,3 @@ class SimulatedObservationModel(nn.Module):
             s_live = self.noise.move_sum(o[row] - self._live_value[entry], var)
             out[row, self._live_pixel[entry]] = self.noise.combine(s_live, s_free[row])
         return out.reshape(b, h, w)
-
-
-def _nonneg(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name}: expected a number >= 0, got {type(value).__name__}")
-    value = float(value)
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name}: expected a finite number >= 0, got {value}")
-    return value
-
-
-def _pos_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-    return int(value)
-
-
-# ---------------------------------------------------------------------------------------------------
-# Fitting the noise model on recorded walks
-
-
-def _walk_arrays(walks: dict, b: int) -> tuple[torch.Tensor, ...]:
-    need = ("depth", "pixels", "actions", "tactile")
-    missing = [k for k in need if k not in walks]
-    if missing:
-        raise ValueError(f"walks: missing arrays {missing}; expected the stacked records of analysis.walks")
-    depth = torch.as_tensor(np.asarray(walks["depth"]), dtype=torch.float32)
-    pixels = torch.as_tensor(np.asarray(walks["pixels"]).astype(np.int64))
-    actions = torch.as_tensor(np.asarray(walks["actions"]).astype(np.int64))
-    tactile = torch.as_tensor(np.asarray(walks["tactile"]), dtype=torch.float32)
-    if depth.shape[0] != b or pixels.shape[0] != b or actions.shape[0] != b or tactile.shape[0] != b:
-        raise ValueError(f"walks: expected {b} episodes (the oracle's batch), got {depth.shape[0]}")
-    if pixels.shape[1] != actions.shape[1] + 1 or tactile.shape[1] != actions.shape[1]:
-        raise ValueError("walks: expected pixels (E, T + 1, 2), actions (E, T) and tactile (E, T, tau, 2)")
-    return depth, pixels, actions, tactile
-
-
-def filter_scores(model: SimulatedObservationModel, walks: dict, *, transition_noise: float = 0.0) -> dict:
-    """Replay ``walks`` (stacked records of :func:`analysis.walks.generate_walks`, in the model's episode
-    order) through ``HistogramFilter(ShiftTransition(transition_noise), model)``; all episodes at once.
-
-    Returns ``mean_nll`` (mean over episodes and moves of ``-log bel_t(s_t)``, the filter's log score),
-    ``final_nll``, ``success`` (fraction with the final MAP cell within L1 <= 1), ``coverage`` (for q in
-    0.5, 0.9, 0.95, the fraction of all moves whose true cell lies in the belief's q highest-density
-    region; q for a calibrated filter, less for an overconfident one), and per-episode arrays
-    ``final_l1`` and ``final_nll_per_episode``.
-    """
-    import tactile_bayes as tb
-    from tactile_bayes import metrics
-
-    b = model.batch_size
-    depth, pixels, actions, tactile = _walk_arrays(walks, b)
-    filt = tb.HistogramFilter(tb.ShiftTransition(transition_noise), model, on_degenerate="reset")
-    idx = torch.arange(b)
-    nll = torch.empty(b, actions.shape[1])
-    mass = torch.empty(b, actions.shape[1])  # belief mass on cells more probable than the truth
-    with torch.inference_mode():
-        filt.reset(depth.to(model.depth.device))
-        for t in range(actions.shape[1]):
-            filt.step(tactile[:, t], actions[:, t])
-            nll[:, t] = -filt.log_belief[idx, pixels[:, t + 1, 0], pixels[:, t + 1, 1]].cpu()
-            mass[:, t] = metrics.credible_mass_of_truth(filt.belief, pixels[:, t + 1]).cpu()
-        l1 = (filt.map_estimate().cpu() - pixels[:, -1]).abs().sum(dim=1)
-    return {
-        "mean_nll": float(nll.mean()),
-        "final_nll": float(nll[:, -1].mean()),
-        "success": float((l1 <= 1).float().mean()),
-        "coverage": {q: float((mass < q).float().mean()) for q in (0.5, 0.9, 0.95)},
-        "final_l1": l1.numpy(),
-        "final_nll_per_episode": nll[:, -1].numpy(),
-    }
-
-
-def _to_params(noise: NoiseModel) -> np.ndarray:
-    logit = lambda p: math.log(p / (1.0 - p))  # noqa: E731
-    return np.array(
-        [
-            math.log(noise.sigma),
-            logit(noise.outlier_weight),
-            math.log(noise.outlier_sigma / noise.sigma - 1.0),
-            logit(noise.move_outlier),
-            math.log(noise.evidence_weight),
-        ]
-    )
-
-
-def _from_params(x: np.ndarray) -> NoiseModel:
-    sig = lambda v: 1.0 / (1.0 + math.exp(-v))  # noqa: E731
-    sigma = math.exp(float(np.clip(x[0], -12, 5)))
-    return NoiseModel(
-        sigma=sigma,
-        outlier_weight=float(np.clip(sig(x[1]), 1e-6, 1 - 1e-6)),
-        outlier_sigma=sigma * (1.0 + math.exp(float(np.clip(x[2], -12, 12)))),
-        move_outlier=float(np.clip(sig(x[3]), 1e-6, 1 - 1e-6)),
-        evidence_weight=math.exp(float(np.clip(x[4], -12, 0.0))),
-    )
-
-
-def fit_noise_model(
-    model: SimulatedObservationModel,
-    walks: dict,
-    *,
-    start: NoiseModel | None = None,
-    max_evaluations: int = 100,
-    verbose: bool = False,
-) -> tuple[NoiseModel, dict]:
-    """Fit the noise model to recorded walks: minimise the filter's mean log score over all their moves.
-
-        theta* = argmin_theta  1 / (E T) sum_{e, t} -log bel_t^theta(s_{e, t})
-
-    where ``bel^theta`` is the histogram filter with this oracle under noise ``theta`` (sigma, w,
-    sigma_w, rho, beta; optimised by Nelder-Mead in log / logit coordinates from ``start``). The log score
-    is a proper scoring rule, so its minimiser is the calibrated filter within the family, which is what
-    a likelihood fitted per sample (ignoring the correlation of the samples within and across moves)
-    would not give. Returns the fitted model and ``{"mean_nll", "final_nll", "success", "evaluations"}``.
-
-    The shipped :data:`DEFAULT_NOISE` came from ``python -m envs.oracle fit --scene uncluttered --episodes 48
-    --seed 500000 --max-evaluations 100`` (the module docstring has the numbers).
-    """
-    from scipy.optimize import minimize
-
-    start = FIT_START if start is None else start
-    keep = model.noise
-    history = []
-
-    def objective(x):
-        model.noise = _from_params(x)
-        score = filter_scores(model, walks)["mean_nll"]
-        history.append(score)
-        if verbose:
-            print(f"  eval {len(history):3d}: mean NLL {score:8.4f}  {model.noise.as_dict()}", flush=True)
-        return score
-
-    x0 = _to_params(start)
-    # steps of e^0.7 ~ 2x in every coordinate: the default 5 % simplex explores too little of a log scale
-    simplex = np.vstack([x0, x0 + 0.7 * np.eye(len(x0))])
-    simplex[-1, -1] = x0[-1] - 0.7  # beta <= 1: step down in log beta
-    try:
-        res = minimize(
-            objective,
-            x0,
-            method="Nelder-Mead",
-            options={
-                "maxfev": int(max_evaluations),
-                "xatol": 0.02,
-                "fatol": 0.005,
-                "initial_simplex": simplex,
-            },
-        )
-        fitted = _from_params(res.x)
-        model.noise = fitted
-        scores = filter_scores(model, walks)
-    finally:
-        model.noise = keep
-    return fitted, {
-        "mean_nll": scores["mean_nll"],
-        "final_nll": scores["final_nll"],
-        "success": scores["success"],
-        "evaluations": len(history),
-    }
-
-
-def _main(argv: list[str] | None = None) -> None:
-    """``python -m envs.oracle {fit,evaluate} --scene S --episodes N --seed S0``: record random walks, build
-    the oracle for their scenes, then fit the noise model on them (``fit``) or report the filter's scores
-    with the default noise model (``evaluate``)."""
-    import argparse
-    import json
-
-    from analysis.walks import generate_walks
-
-    p = argparse.ArgumentParser(prog="python -m envs.oracle", description=_main.__doc__)
-    p.add_argument("command", choices=("fit", "evaluate"))
-    p.add_argument("--scene", default="uncluttered")
-    p.add_argument("--episodes", type=int, default=48)
-    p.add_argument("--seed", type=int, default=500_000)
-    p.add_argument("--batch", type=int, default=50, help="episodes per oracle (evaluate)")
-    p.add_argument("--max-evaluations", type=int, default=100)
-    p.add_argument("--nthread", type=int, default=None)
-    args = p.parse_args(argv)
-    torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    recs = list(generate_walks(args.scene, args.episodes, args.seed))
-    walks = {k: np.stack([r[k] for r in recs]) for k in recs[0]}
-    print(f"{args.episodes} walks in {time.perf_counter() - t0:.1f} s", flush=True)
-    if args.command == "fit":
-        model = SimulatedObservationModel.from_seeds(
-            args.scene, walks["seeds"].tolist(), nthread=args.nthread
-        )
-        print(f"sweep {model.sweep_seconds:.1f} s ({model.sweep_seconds / args.episodes:.2f} s per scene)")
-        before = filter_scores(model, walks)
-        fitted, info = fit_noise_model(model, walks, max_evaluations=args.max_evaluations, verbose=True)
-        print(json.dumps({"start": {k: before[k] for k in ("mean_nll", "final_nll", "success")},
-                          "fitted": fitted.as_dict(), **info}, indent=2))  # fmt: skip
-        return
-    finals, sweep = {"l1": [], "nll": [], "mean_nll": [], "coverage": {0.5: [], 0.9: [], 0.95: []}}, 0.0
-    for lo in range(0, args.episodes, args.batch):
-        part = {k: v[lo : lo + args.batch] for k, v in walks.items()}
-        model = SimulatedObservationModel.from_seeds(args.scene, part["seeds"].tolist(), nthread=args.nthread)
-        sweep += model.sweep_seconds
-        sc = filter_scores(model, part)
-        finals["l1"].append(sc["final_l1"])
-        finals["nll"].append(sc["final_nll_per_episode"])
-        finals["mean_nll"].append(sc["mean_nll"] * len(part["seeds"]))
-        for q, c in sc["coverage"].items():  # weighted by the batch's episodes, as mean_nll
-            finals["coverage"][q].extend([c] * len(part["seeds"]))
-    l1 = np.concatenate(finals["l1"])
-    touched = np.abs(walks["tactile"]).max(axis=(1, 2, 3)) > 0.5
-    print(json.dumps({
-        "scene": args.scene, "episodes": args.episodes, "seed": args.seed, "noise": DEFAULT_NOISE.as_dict(),
-        "success": float((l1 <= 1).mean()), "success_touched": float((l1[touched] <= 1).mean()),
-        "touched": int(touched.sum()), "final_l1": float(l1.mean()),
-        "final_nll": float(np.concatenate(finals["nll"]).mean()),
-        "mean_nll": float(sum(finals["mean_nll"]) / args.episodes),
-        "coverage": {f"{q:g}": float(np.mean(v)) for q, v in finals["coverage"].items()},
-        "sweep_seconds_per_scene": sweep / args.episodes,
-    }, indent=2))  # fmt: skip
-
-
-if __name__ == "__main__":
-    _main()

@@ -25,11 +25,13 @@ Policies trained by the sweep are preferred; the shipped ones are used where no 
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import errno
 import math
 import shlex
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as `python paper_figures/make_all.py`
@@ -38,6 +40,8 @@ if __package__ in (None, ""):  # run as `python paper_figures/make_all.py`
 import numpy as np  # noqa: E402
 
 from analysis import sweep  # noqa: E402
+from tactile_bayes import cli  # noqa: E402
+from tactile_bayes.atomic import atomic_write  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -276,9 +280,12 @@ def orderings(evals) -> list[str]:
 def load_curves(results: Path, extra_runs=()) -> list[dict]:
     curves = [c for p in sorted(Path(results).glob("train/*/*/s*/curve.json")) if (c := sweep.load_json(p))]
     for run in extra_runs:  # a training run outside the tree: agent, task and seed from its policy config
-        config = sweep.load_json(Path(run) / "policy" / "config.json")
+        path = Path(run) / "policy" / "config.json"
+        config = sweep.load_json(path)
         if config is None:
-            raise FileNotFoundError(f"--extra-runs: {run} has no policy/config.json")
+            raise FileNotFoundError(
+                errno.ENOENT, "--extra-runs: no training run's policy config here", str(path)
+            )
         seed = config.get("seed", config.get("args", {}).get("seed"))
         curves.append(
             {"agent": config["agent"], "task": config["task"], "seed": seed, **sweep.read_curve(run)}
@@ -466,9 +473,7 @@ def fig4_policies(results: Path, given: dict) -> dict:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    atomic_write(path, text.encode())
 
 
 def shown_path(path: Path) -> str:  # relative to the repository, so a fresh clone writes the same text
@@ -538,29 +543,40 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
     return {"tables": tables, "evals": len(evals), "curves": len(curves), "iqm": iqm, "fig4": policies}
 
 
-def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(
-        prog="python paper_figures/make_all.py", description=__doc__.split("\n\n")[0]
-    )
-    ap.add_argument("--results", type=Path, default=ROOT / "results" / "sweep")
-    ap.add_argument("--out", type=Path, default=HERE)
-    ap.add_argument(
-        "--run", action="store_true", help="first run the missing jobs of the plan through the sweep"
-    )
-    ap.add_argument(
-        "--sweep-args", default="", help="extra arguments for every sweep call (budgets, backend)"
-    )
-    ap.add_argument("--extra-runs", nargs="*", default=[], help="training run directories to add to Fig. 3")
-    ap.add_argument("--fig4-localization", default=None, help="PPO-Belief policy for Fig. 4 (name or path)")
-    ap.add_argument("--fig4-navigation", default=None, help="PPO-Belief policy for Fig. 4 (name or path)")
-    a = ap.parse_args(argv)
+@dataclasses.dataclass
+class Args:
+    results: Path = ROOT / "results" / "sweep"
+    """the sweep's results tree to read (and, with --run, to fill)"""
+    out: Path = HERE
+    """where the tables, figures and SUMMARY.md are written"""
+    run: bool = False
+    """first run the missing jobs of the plan through the sweep"""
+    sweep_args: str = ""
+    """extra arguments for every sweep call (budgets, backend), one shell-quoted string"""
+    extra_runs: tuple[Path, ...] = ()
+    """training run directories to add to Fig. 3"""
+    fig4_localization: str | None = None
+    """PPO-Belief policy for Fig. 4's localisation episode (name or path); None: shipped or swept"""
+    fig4_navigation: str | None = None
+    """PPO-Belief policy for Fig. 4's navigation episode (name or path); None: shipped or swept"""
+
+
+def make_all_command(a: Args) -> dict:
+    """Run the plan's missing jobs (with ``a.run``), then write every table and figure; returns
+    :func:`make_all`'s summary."""
     if a.run:
         for plan in PLAN:
             sweep.main([*plan, "--results", str(a.results), *shlex.split(a.sweep_args)])
-    res = make_all(a.results.resolve(), a.out, a.extra_runs,
+    res = make_all(Path(a.results).resolve(), Path(a.out), a.extra_runs,
                    {"localization": a.fig4_localization, "navigation": a.fig4_navigation})  # fmt: skip
     print(f"make_all: {res['evals']} evaluations, {res['curves']} curves -> {a.out}")
     return res
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and run it."""
+    return cli.run(make_all_command, Args, prog="python paper_figures/make_all.py", argv=argv,
+               description=__doc__.split("\n\n")[0])  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -46,8 +46,8 @@ class Args:
     filter: str = "tabletop"
     """filter for the belief sequence: a shipped name or a pretrained directory"""
     seed: int = 100_004
-    """walk seed of the belief-sequence episode (100004 is one that localises; 100003 is one that does not:
-    about 6 in 10 uncluttered random walks end more than 1 px off, see filter_results.md)"""
+    """walk seed of the belief-sequence episode (100004 is one that localises, 100003 one that does not; the
+    success rate of random walks is in filter_results.md)"""
     scene: str = "uncluttered"
     """scene of the belief-sequence episode"""
 

@@ -10,6 +10,7 @@ import torch
 
 NORTH, SOUTH, EAST, WEST = 0, 1, 2, 3
 NUM_MOVES = 4
+MOVES_PER_ACTION = 5  # pixel moves per environment action (and per action of a recorded walk)
 ACTION_NAMES = ("NORTH", "SOUTH", "EAST", "WEST")
 
 # (d_row, d_col) of one pixel move, indexed by action.

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import math
 from collections.abc import Callable, Iterator
 from typing import Any, Protocol, runtime_checkable
 
@@ -57,6 +58,7 @@ class Filter(abc.ABC):
     image: torch.Tensor | None = None
     image_encoding: Any = None
     _given_loglik: torch.Tensor | None = None
+    _likelihood_scale: float = 1.0
 
     # -- to implement ---------------------------------------------------------------------------
     @abc.abstractmethod
@@ -77,19 +79,47 @@ class Filter(abc.ABC):
         """``(B, H, W)`` log-probabilities rendered on the pixel grid (``-inf`` where the probability is 0)."""
 
     # -- shared -----------------------------------------------------------------------------------
+    @property
+    def likelihood_scale(self) -> float:
+        """``beta`` of the tempered update ``bel_t = eta * f_O^beta * f_T(bel_{t-1})``, the power applied to
+        the likelihood (``beta * log f_O``); 1 (the default) is the exact Bayes filter. A learned f_O is
+        fitted to single moves, and successive readings along a path are not independent given the
+        pixel, so the product of 160 of them is overconfident; ``beta < 1`` fitted on held-out walks
+        (``analysis.calibrate_filter``) corrects that. Give a comparator the histogram filter's value to
+        compare belief representations under one likelihood."""
+        return self._likelihood_scale
+
+    @likelihood_scale.setter
+    def likelihood_scale(self, value: float) -> None:
+        try:
+            value = float(value)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"likelihood_scale: expected a positive finite number, got {value!r}") from err
+        if not (0.0 < value < math.inf):
+            raise ValueError(f"likelihood_scale: expected a positive finite number, got {value}")
+        self._likelihood_scale = value
+
     def step(self, observation: Any, action: torch.Tensor) -> Filter:
         """``bel_t = eta * f_O(o_t, a_t, I) * f_T(bel_{t-1}, a_t)``: :meth:`predict` then :meth:`update`."""
         self.predict(action)
         return self.update(observation, action)
 
-    def step_moves(self, observations: Any, actions) -> Filter:
+    def step_moves(self, observations: Any, actions, *, active=None) -> Filter:
         """``M`` successive :meth:`step` calls: ``observations`` ``(B, M, ...)``, ``actions`` ``(B, M)``.
 
         An observation model with ``log_likelihood(observations (B, M, ...), actions (B, M), encoding)
         -> (B, M, H, W)`` (the learned models) is called once for all ``B M`` readings, unless it sets
-        ``batch_moves = False``; each move's map
-        then goes through the filter's own :meth:`update`, validated as a model's output is."""
+        ``batch_moves = False``; each move's map then goes through the filter's own :meth:`update`,
+        validated as a model's output is.
+
+        ``active`` ``(B,)`` bool asks to leave the rows where it is False untouched; a filter that cannot
+        mask rows (this default) accepts only None or all True and raises ``TypeError`` otherwise."""
         self._require_reset()
+        if active is not None and not bool(torch.as_tensor(active).all()):
+            raise TypeError(
+                f"{type(self).__name__}.step_moves: cannot leave some rows untouched (active has False "
+                "entries); step the active rows' sub-batch, or use a HistogramFilter"
+            )
         if not isinstance(actions, torch.Tensor) or actions.dim() != 2 or actions.shape[0] != self.batch_size:
             raise ValueError(
                 f"actions: expected a (B, M) integer tensor with B={self.batch_size}, one move per column, got "
@@ -154,18 +184,20 @@ class Filter(abc.ABC):
         return check_action(action, self.batch_size, device=self.image.device)
 
     def _log_likelihood(self, observation: Any, action: torch.Tensor) -> torch.Tensor:
-        """Evaluate the observation model (or take the map :meth:`step_moves` computed for this move) and
-        validate it, ``(B, H, W)``."""
+        """Evaluate the observation model (or take the map :meth:`step_moves` computed for this move),
+        validate it and temper it by :attr:`likelihood_scale`: ``beta log f_O``, ``(B, H, W)``."""
         action = self._check_action(action)
         given = getattr(self, "_given_loglik", None)
         loglik = (
             given if given is not None else self.observation_model(observation, action, self.image_encoding)
         )
-        return check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
+        loglik = check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
+        beta = self.likelihood_scale
+        return loglik if beta == 1.0 else beta * loglik
 
 
 # Below this, exp underflows float32's normal range (exp(-87.3) = 1.18e-38).
-_EXP_FLOOR = -87.0
+EXP_FLOOR = -87.0
 
 
 def exp_flush(x: torch.Tensor) -> torch.Tensor:
@@ -176,7 +208,7 @@ def exp_flush(x: torch.Tensor) -> torch.Tensor:
     is all -200. Log-space beliefs are full of such values. Clamping the argument and zeroing those
     entries changes no result by more than 1.2e-38 relative to the largest term it is summed with.
     """
-    return torch.where(x < _EXP_FLOOR, 0.0, torch.exp(x.clamp(min=_EXP_FLOOR)))
+    return torch.where(x < EXP_FLOOR, 0.0, torch.exp(x.clamp(min=EXP_FLOOR)))
 
 
 def normalise_log(log_p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

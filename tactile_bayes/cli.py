@@ -1,10 +1,14 @@
 """What every command-line script of the project shares: one clear line for a user's mistake, a traceback
 for a bug.
 
-A script defines a dataclass of its arguments and a ``main(args)``, and ends with::
+A script defines a dataclass of its arguments (a docstring under every field: tyro shows it in
+``--help``) and a ``main(args)``, and ends with::
 
     if __name__ == "__main__":
         tactile_bayes.cli.run(main, Args, prog="python -m analysis.collect")
+
+A script that other code calls with a command line (``analysis.evaluate.main(["--agent", ...])``)
+keeps ``main(argv)`` and parses it with ``run(work, Args, prog=..., argv=argv)``.
 
 A mistake of the user (a bad value, a wrong path, a damaged input file) is an exception that is a
 :class:`UserError` (the library's ``PretrainedError`` and ``analysis.dataset.DatasetError`` are), or an
@@ -81,16 +85,18 @@ def run(
     *,
     prog: str | None = None,
     argv: Sequence[str] | None = None,
+    description: str | None = None,
 ) -> object:
     """Parse ``argv`` (default ``sys.argv[1:]``) into ``args_type`` with tyro and call ``main(args)``.
 
-    A user error (see the module docstring) is printed as one line on stderr and exits with status 2;
-    Ctrl-C exits with status 130 without a traceback; any other exception propagates unchanged.
+    ``description`` heads ``--help`` (default: ``args_type``'s docstring). A user error (see the module
+    docstring) is printed as one line on stderr and exits with status 2; Ctrl-C exits with status 130
+    without a traceback; any other exception propagates unchanged.
     """
     import tyro
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = tyro.cli(args_type, prog=prog, args=argv)
+    args = tyro.cli(args_type, prog=prog, args=argv, description=description)
     _invoked[:] = [*shlex.split(prog or sys.argv[0]), *argv]
     return call(main, args, prog=prog)
 

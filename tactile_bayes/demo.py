@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import tyro
 
 from . import HistogramFilter, ShiftTransition, metrics
 from .actions import MOVE_DELTAS
 from .base import torch_threads
+from .cli import run
 from .observation import GaussianHeightObservation
 
 
@@ -59,7 +59,7 @@ def synthetic_scene(size: int, rng: np.random.Generator) -> np.ndarray:
     return img
 
 
-def run(args: Args) -> dict:
+def main(args: Args) -> dict:
     rng = np.random.default_rng(args.seed)
     image = synthetic_scene(args.size, rng)
     pixel = rng.integers(0, args.size, 2)
@@ -117,4 +117,4 @@ def run(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    run(tyro.cli(Args))
+    run(main, Args, prog="python -m tactile_bayes.demo")

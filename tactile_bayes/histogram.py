@@ -14,12 +14,10 @@ from typing import Any, Literal
 
 import torch
 
-from .base import DegenerateLikelihoodError, Filter, check_prior, encode_for, normalise_log
+from .base import EXP_FLOOR, DegenerateLikelihoodError, Filter, check_prior, encode_for, normalise_log
 from .checks import as_tensor, check_image, check_log_likelihood
+from .pretrained_format import load_filter, save_filter
 from .transitions import KernelTransition
-
-# Below this, exp underflows float32's normal range (exp(-87.3) = 1.18e-38); see base.exp_flush.
-_EXP_FLOOR = -87.0
 
 
 class HistogramFilter(Filter):
@@ -35,10 +33,8 @@ class HistogramFilter(Filter):
             ``"raise"`` a :class:`DegenerateLikelihoodError` naming the filters (default), or ``"reset"``
             those filters to their prior (the others are updated normally).
         likelihood_scale: ``beta`` of a tempered update ``bel_t = eta * f_O^beta * f_T(bel_{t-1})``
-            (default 1: the exact Bayes filter). A learned f_O is fitted to single moves; successive
-            readings along a path are not independent given the pixel, so multiplying 160 of them makes
-            the belief overconfident. ``beta < 1`` fitted on held-out walks (``analysis.calibrate_filter``)
-            corrects that; it is saved with the filter.
+            (default 1: the exact Bayes filter); see :attr:`Filter.likelihood_scale`. It is saved with
+            the filter.
     """
 
     def __init__(
@@ -65,20 +61,6 @@ class HistogramFilter(Filter):
         self._log_belief: torch.Tensor | None = None
         self._log_prior: torch.Tensor | None = None
         self.last_degenerate: torch.Tensor | None = None
-
-    @property
-    def likelihood_scale(self) -> float:
-        return self._likelihood_scale
-
-    @likelihood_scale.setter
-    def likelihood_scale(self, value: float) -> None:
-        try:
-            value = float(value)
-        except (TypeError, ValueError) as err:
-            raise TypeError(f"likelihood_scale: expected a positive finite number, got {value!r}") from err
-        if not (0.0 < value < math.inf):
-            raise ValueError(f"likelihood_scale: expected a positive finite number, got {value}")
-        self._likelihood_scale = value
 
     @property
     def num_actions(self) -> int:
@@ -160,22 +142,27 @@ class HistogramFilter(Filter):
         self._log_belief = self._posterior(self._predict(self._log_belief, action), loglik, action)
         return self
 
-    def step_moves(self, observations: Any, actions) -> HistogramFilter:
+    def step_moves(self, observations: Any, actions, *, active=None) -> HistogramFilter:
         """``M`` successive :meth:`step` calls, one per move, with the likelihoods of all ``M`` moves in
         one observation-model call where the model offers it.
 
         Args:
             observations: ``(B, M, ...)``, move ``m``'s observation at ``[:, m]``.
             actions: ``(B, M)`` integer moves.
+            active: ``(B,)`` bool, or None for every filter. A filter with ``active[i]`` False is left
+                exactly as it was (its belief bit for bit, ``last_degenerate[i]`` False), whatever its
+                observations and actions hold: a finished or idle row of a vector environment.
 
         A model with ``log_likelihood(observations (B, M, ...), actions (B, M), encoding) -> (B, M, H, W)``
-        (the learned models, :class:`~tactile_bayes.TemperedObservation` over one) is called once for the
-        ``B M`` readings, unless it sets ``batch_moves = False`` (the U-Net model, whose decoder is faster
-        one move at a time); any other model once per move. The beliefs equal ``M`` calls of :meth:`step`
-        up to float rounding; :attr:`last_degenerate` is the last move's, as after those calls.
+        (the learned models) is called once for the ``B M`` readings, unless it sets
+        ``batch_moves = False`` (the U-Net model, whose decoder is faster one move at a time); any other
+        model once per move. The beliefs equal ``M`` calls of :meth:`step` up to float rounding;
+        :attr:`last_degenerate` is the last move's, as after those calls. The active filters' beliefs do
+        not depend on the inactive ones (the whole batch is computed, then masked).
         """
         self._require_reset()
         acts = self._check_moves(actions)
+        mask = self._check_active(active)
         m = acts.shape[1]
         batched = getattr(self.observation_model, "log_likelihood", None)
         logliks = None
@@ -185,20 +172,42 @@ class HistogramFilter(Filter):
         else:
             logliks = [self._likelihood(observations[:, k], acts[:, k]) for k in range(m)]
         start = self._log_belief
-        if logliks[0].dtype == start.dtype and self._fast_moves(start, logliks, acts):
+        if mask is not None:
+            # an inactive row's reading is no evidence: a flat likelihood there cannot fail a check
+            if isinstance(logliks, list):
+                logliks = [torch.where(mask[:, None, None], ll, 0.0) for ll in logliks]
+            else:
+                logliks = torch.where(mask[:, None, None, None], logliks, 0.0)
+        try:
+            if logliks[0].dtype == start.dtype and self._fast_moves(start, logliks, acts):
+                return self
+            # a non-finite normaliser somewhere (or a dtype to convert): replay move by move with every
+            # check, which raises or resets exactly as M calls of step() do
+            lb = start
+            for k in range(m):
+                a = acts[:, k]
+                try:
+                    lb = self._posterior(
+                        self._predict(lb, a), logliks[k] if isinstance(logliks, list) else logliks[:, k], a
+                    )
+                finally:
+                    self._log_belief = lb
             return self
-        # a non-finite normaliser somewhere (or a dtype to convert): replay move by move with every check,
-        # which raises or resets exactly as M calls of step() do
-        lb = start
-        for k in range(m):
-            a = acts[:, k]
-            try:
-                lb = self._posterior(
-                    self._predict(lb, a), logliks[k] if isinstance(logliks, list) else logliks[:, k], a
-                )
-            finally:
-                self._log_belief = lb
-        return self
+        finally:
+            if mask is not None:
+                self._log_belief = torch.where(mask[:, None, None], self._log_belief, start)
+                self.last_degenerate = self.last_degenerate & mask
+
+    def _check_active(self, active) -> torch.Tensor | None:
+        """``active`` as a ``(B,)`` bool tensor on the filter's device, or None when every row is active."""
+        if active is None:
+            return None
+        a = as_tensor(active, "active", device=self.image.device)
+        if a.dtype != torch.bool:
+            raise TypeError(f"active: expected a bool tensor of shape (B,), got dtype {a.dtype}")
+        if tuple(a.shape) != (self.batch_size,):
+            raise ValueError(f"active: expected shape (B,) = ({self.batch_size},), got {tuple(a.shape)}")
+        return None if bool(a.all()) else a
 
     def _fast_moves(self, start: torch.Tensor, logliks, acts: torch.Tensor) -> bool:
         """The ``M`` moves with one finiteness test for all of them at the end: True (and the belief
@@ -217,7 +226,7 @@ class HistogramFilter(Filter):
             joint = (pred + loglik if beta == 1.0 else pred.add(loglik, alpha=beta)).reshape(b, -1)
             peak = joint.amax(dim=1, keepdim=True)
             shifted = joint - peak
-            log_z = shifted.clamp(min=_EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
+            log_z = shifted.clamp(min=EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
             norms.append(log_z + peak)
             lb = (shifted - log_z).view(b, h, w)
         if not math.isfinite(float(torch.cat(norms).detach().sum())):
@@ -287,7 +296,7 @@ class HistogramFilter(Filter):
         shifted = flat - peak
         # every shifted value is <= 0 with a 0 among them, so the sum cannot overflow; the clamp keeps exp
         # off its slow path for -inf and sub-normal results (it adds < 1e-34 to a sum >= 1)
-        log_z = shifted.clamp(min=_EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
+        log_z = shifted.clamp(min=EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
         out = (shifted - log_z).view_as(log_p)
         log_norm = log_z + peak
         # one reduction to a Python float finds any non-finite row (NaN or inf propagates through the sum);
@@ -352,17 +361,16 @@ class HistogramFilter(Filter):
         return self
 
     def save_pretrained(self, path, metadata: dict | None = None):
-        """Write ``config.json`` + ``model.safetensors`` to directory ``path`` (see :mod:`tactile_bayes.pretrained`)."""
-        from .pretrained import save_pretrained
-
-        return save_pretrained(self, path, metadata)
+        """Write ``config.json`` + ``model.safetensors`` to directory ``path`` (see
+        :mod:`tactile_bayes.pretrained_format`)."""
+        return save_filter(self, path, metadata)
 
     @classmethod
-    def from_pretrained(cls, path) -> HistogramFilter:
-        """Rebuild a filter written by :meth:`save_pretrained`; never unpickles anything."""
-        from .pretrained import from_pretrained
-
-        return from_pretrained(path, kind="filter")
+    def from_pretrained(cls, path, *, trainable: bool = False, **overrides) -> HistogramFilter:
+        """Rebuild a filter written by :meth:`save_pretrained` (as ``cls``); never unpickles anything.
+        ``trainable`` and the overrides (``on_degenerate``, ``likelihood_scale``) are those of
+        :func:`tactile_bayes.from_pretrained`."""
+        return load_filter(path, cls, trainable=trainable, **overrides)
 
     def __repr__(self) -> str:
         return (

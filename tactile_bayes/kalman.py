@@ -115,19 +115,26 @@ def _fit_grid_gaussian(
     def objective(th: torch.Tensor) -> torch.Tensor:
         return torch.logsumexp(th @ t.T, dim=1) - (th * target).sum(dim=1)
 
+    # Every product runs over the whole batch (a row's values then never depend on which other rows are
+    # still iterating, so the result is the same to the bit as one fit per call). A row whose line search
+    # accepts no step keeps its theta, so each later round would repeat the same failed search (on noisy
+    # maps the Armijo test can fail on round-off near the optimum): such a row is marked stuck and counted
+    # out of the backtracking, and the rounds stop once every row has converged or is stuck.
     converged = torch.zeros(theta.shape[0], dtype=torch.bool, device=log_p.device)
+    stuck = torch.zeros_like(converged)
     for _ in range(max_iter):
-        q = torch.softmax(theta @ t.T, dim=1)  # (B, HW)
+        logits = theta @ t.T
+        q = torch.softmax(logits, dim=1)  # (B, HW)
         eq = q @ t
         grad = eq - target
         converged = grad.abs().amax(dim=1) < 1e-10
-        if converged.all():
+        if bool((converged | stuck).all()):
             break
         # Cov_q[T] = E_q[T T^T] - E_q[T] E_q[T]^T, the Hessian of the log-partition.
         hess = (q[:, :, None] * t).transpose(1, 2) @ t - eq[:, :, None] * eq[:, None, :]
         step = torch.linalg.solve(hess + 1e-12 * eye5, grad[..., None])[..., 0]
         step = torch.where(converged[:, None], torch.zeros_like(step), step)
-        f0 = objective(theta)
+        f0 = torch.logsumexp(logits, dim=1) - (theta * target).sum(dim=1)  # objective(theta)
         decrease = (grad * step).sum(dim=1)  # >= 0: the Newton direction is a descent direction
         lr = torch.ones_like(f0)
         accepted = converged.clone()
@@ -135,10 +142,11 @@ def _fit_grid_gaussian(
             cand = theta - lr[:, None] * step
             ok = objective(cand) <= f0 - 1e-4 * lr * decrease
             accepted = accepted | ok
-            if accepted.all():
+            if bool((accepted | stuck).all()):
                 break
             lr = torch.where(accepted, lr, lr / 2)
         theta = torch.where(accepted[:, None], theta - lr[:, None] * step, theta)
+        stuck = stuck | ~accepted
     finite = torch.isfinite(theta).all(dim=1)
     converged = converged & finite
     j_u = torch.stack(
@@ -179,7 +187,6 @@ def likelihood_measurement(
     if method not in ("fit", "moments"):
         raise ValueError(f"method: expected 'fit' or 'moments', got {method!r}")
     check_shape(log_likelihood, "log_likelihood", (None, None, None), "(B, H, W)")
-    b, h, w = log_likelihood.shape
     flat = log_likelihood.double().flatten(1)
     log_z = torch.logsumexp(flat, dim=1)
     if not torch.isfinite(log_z).all():
@@ -187,6 +194,13 @@ def likelihood_measurement(
             f"log_likelihood: filter(s) {(~torch.isfinite(log_z)).nonzero().flatten().tolist()} are -inf "
             "everywhere (or NaN/+inf); a measurement needs some cell with nonzero likelihood"
         )
+    return _measurement(flat, log_z, log_likelihood.shape, measurement_floor, method, max_variance)
+
+
+def _measurement(flat, log_z, shape, measurement_floor, method, max_variance):
+    """:func:`likelihood_measurement` of the float64 flattened maps ``flat`` ``(B, H W)`` with their finite
+    log-normalisers ``log_z`` (the filters' update has computed both to find degenerate maps)."""
+    b, h, w = shape
     log_p = flat - log_z[:, None]
     mean, cov = grid_moments(log_p.exp().view(b, h, w))
     eye = torch.eye(2, dtype=torch.float64, device=flat.device)
@@ -336,13 +350,21 @@ class _GaussianFilter(Filter):
     def update(self, observation: Any, action):
         """Kalman update with the measurement ``z, R`` of :func:`likelihood_measurement` (``H = I``)."""
         loglik = self._log_likelihood(observation, action)
-        bad = ~torch.isfinite(torch.logsumexp(loglik.double().flatten(1), dim=1))
+        flat = loglik.double().flatten(1)
+        log_z = torch.logsumexp(flat, dim=1)
+        bad = ~torch.isfinite(log_z)
         if bad.any() and self.on_degenerate == "raise":
             raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
         good = (~bad).nonzero().flatten()
         if good.numel():
-            z, r = likelihood_measurement(
-                loglik[good], self.measurement_floor, self.measurement, self.max_measurement_variance
+            all_good = good.numel() == flat.shape[0]
+            z, r = _measurement(
+                flat if all_good else flat[good],
+                log_z if all_good else log_z[good],
+                (good.numel(), *loglik.shape[1:]),
+                self.measurement_floor,
+                self.measurement,
+                self.max_measurement_variance,
             )
             z, r = z.cpu().numpy(), r.cpu().numpy()
             for k, i in enumerate(good.tolist()):
@@ -511,12 +533,14 @@ class UnscentedKalmanFilter(_GaussianFilter):
             self._step_probs[a] = transition_noise / 3.0
             self._step_probs[a, a] = 1.0 - transition_noise
         self._deltas = np.asarray(MOVE_DELTAS, dtype=np.float64)
+        self._motion_hi: tuple | None = None
 
     def motion(self, x: np.ndarray, action: int) -> np.ndarray:
         """``f(x)`` ``(2,)``: the expected next position from ``x`` under ``action`` with the boundary clamp."""
-        h, w = self.grid_shape
-        hi = np.array([h - 1.0, w - 1.0])
-        nxt = np.clip(np.asarray(x, dtype=np.float64)[None] + self._deltas, 0.0, hi)  # (4, 2)
+        h, w = self.image.shape[1:] if self.image is not None else self.grid_shape
+        if self._motion_hi is None or self._motion_hi[0] != (h, w):  # once per grid size, not per sigma point
+            self._motion_hi = ((h, w), np.array([h - 1.0, w - 1.0]))
+        nxt = np.clip(np.asarray(x, dtype=np.float64)[None] + self._deltas, 0.0, self._motion_hi[1])  # (4, 2)
         return self._step_probs[action] @ nxt
 
     def _make(self, x: np.ndarray, p: np.ndarray):

@@ -39,7 +39,7 @@ from torch import nn
 
 from .actions import NUM_MOVES
 from .checks import as_tensor, check_finite, check_float, check_shape
-from .pretrained import register_model
+from .registry import register_model
 
 __all__ = [
     "UNetObservationModel",

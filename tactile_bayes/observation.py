@@ -12,8 +12,10 @@ import torch
 from torch import nn
 
 from .checks import as_tensor, check_finite, check_float
+from .registry import register_model
 
 
+@register_model
 class GaussianHeightObservation(nn.Module):
     """A probe that reads the image value under the state, with Gaussian noise.
 
@@ -47,6 +49,7 @@ class GaussianHeightObservation(nn.Module):
         return {"sigma": self.sigma}
 
 
+@register_model
 class GivenLikelihood(nn.Module):
     """The observation *is* the log-likelihood map ``(B, H, W)``: for likelihoods computed elsewhere."""
 
@@ -58,6 +61,7 @@ class GivenLikelihood(nn.Module):
         return {}
 
 
+@register_model
 class UniformObservation(nn.Module):
     """A sensor that carries no information: the log-likelihood is 0 everywhere (the no-touch baseline)."""
 
@@ -67,37 +71,3 @@ class UniformObservation(nn.Module):
     @property
     def config(self) -> dict:
         return {}
-
-
-class TemperedObservation(nn.Module):
-    """``beta * log f_O``: another model's log-likelihood, tempered (``beta < 1`` flattens it).
-
-    Gives a comparator filter (particle, Kalman) the same tempered likelihood a calibrated
-    :class:`~tactile_bayes.HistogramFilter` uses (its ``likelihood_scale``), so a comparison isolates
-    the belief representation. ``encode_image`` is the wrapped model's.
-    """
-
-    def __init__(self, model, scale: float):
-        super().__init__()
-        if not callable(model):
-            raise TypeError(f"model: expected an observation model, got {type(model).__name__}")
-        if not (0 < float(scale) < math.inf):
-            raise ValueError(f"scale: expected a positive finite number, got {scale}")
-        self.model = model
-        self.scale = float(scale)
-
-    def encode_image(self, image: torch.Tensor):
-        encode = getattr(self.model, "encode_image", None)
-        return encode(image) if callable(encode) else image
-
-    def forward(self, observation, action: torch.Tensor, image) -> torch.Tensor:
-        return self.scale * self.model(observation, action, image)
-
-    def __getattr__(self, name: str):
-        if name == "log_likelihood":  # only where the wrapped model scores several moves per call
-            inner = getattr(self.model, "log_likelihood", None)
-            if callable(inner):
-                return lambda observation, action, image: self.scale * inner(observation, action, image)
-        if name == "batch_moves":
-            return getattr(self.model, "batch_moves", True)
-        return super().__getattr__(name)

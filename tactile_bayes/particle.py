@@ -24,7 +24,7 @@ import torch
 
 from .actions import NUM_MOVES, move_deltas
 from .base import DegenerateLikelihoodError, Filter, check_prior
-from .checks import as_tensor, check_finite, check_float, check_shape
+from .checks import as_tensor, check_finite, check_float, check_log_likelihood, check_shape
 
 # ---------------------------------------------------------------------------------------------------------
 # Resampling: each takes log-weights (B, N) (or (N,)), not necessarily normalised, and returns the
@@ -114,21 +114,55 @@ def _stratified(w: torch.Tensor, generator) -> torch.Tensor:
     return _invert_cdf(w, (k + _uniform((b, n), generator, w.device)) / n)
 
 
-def systematic_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
+def systematic_resample(
+    log_weights, generator: torch.Generator | None = None, *, offset=None
+) -> torch.Tensor:
     """One offset for all strata: ``idx_k = F^{-1}((k + u) / N)``, ``u ~ U[0,1)``, ``k = 0..N-1``.
 
     The points are exactly ``1/N`` apart, so particle ``i`` gets ``floor(N w_i)`` or ``ceil(N w_i)``
-    copies, the latter with probability ``frac(N w_i)``: mean ``N w_i``.
+    copies, the latter with probability ``frac(N w_i)``: mean ``N w_i``. ``offset`` (a number or ``(B,)``
+    values in ``[0, 1)``) gives ``u`` instead of drawing it, e.g. to compare with another implementation
+    on the same points.
     """
     w, squeeze = _weights(log_weights)
-    idx = _systematic(w, generator)
+    if offset is not None:
+        # float64 from the start: a float32 tensor would round 1 - 2^-53 up to 1
+        u = torch.as_tensor(offset, dtype=torch.float64, device=w.device).reshape(-1, 1)
+        if u.shape[0] not in (1, w.shape[0]) or not ((u >= 0) & (u < 1)).all():
+            raise ValueError(f"offset: expected a number or {w.shape[0]} values in [0, 1), got {offset!r}")
+        idx = _systematic(w, None, u.expand(w.shape[0], 1))
+    else:
+        idx = _systematic(w, generator)
     return idx[0] if squeeze else idx
 
 
-def _systematic(w: torch.Tensor, generator) -> torch.Tensor:
+def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None) -> torch.Tensor:
+    """``F^{-1}((k + u) / N)`` for all ``k``, without a binary search per point.
+
+    The points are sorted, so the inverse CDF is a count: slot ``k`` gets particle ``#{i : C_i <= k}``, with
+    ``C_i = #{k : (k + u) / N < cdf_i}`` the number of points below ``cdf_i``. ``C_i`` is
+    ``ceil(N cdf_i - u)`` up to rounding, corrected by one exact comparison each way with the points as
+    :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s (right=True) bit for bit,
+    at a fraction of the cost of a binary search per point (which was the largest single cost of the
+    filter's update; see BENCHMARKS.md for the step's timings).
+    """
     b, n = w.shape
-    k = torch.arange(n, device=w.device, dtype=torch.float64)
-    return _invert_cdf(w, (k + _uniform((b, 1), generator, w.device)) / n)
+    if u is None:
+        u = _uniform((b, 1), generator, w.device)
+    cdf = w.cumsum(dim=1)
+    count = (cdf * n - u).ceil_().clamp_(0, n)
+    # the candidate is off by at most one (N cdf - u within a few ulps of an integer): test the points
+    # (count - 1 + u) / N and (count + u) / N themselves, computed as the strata points are
+    too_many = (count - 1).add_(u).div_(n) >= cdf
+    too_few = (count + u).div_(n) < cdf
+    count = count.long().sub_(too_many.long()).add_(too_few.long()).clamp_(0, n)
+    slots = torch.zeros(b, n + 1, dtype=torch.long, device=w.device)
+    slots.scatter_add_(1, count, torch.ones_like(count))
+    idx = slots.cumsum_(dim=1)[:, :n]
+    if bool((idx[:, -1] >= n).any()):  # points at or past cdf[-1] < 1 (rounding): the last positive weight
+        last_positive = torch.where(w > 0, torch.arange(n, device=w.device), -1).amax(dim=1)
+        idx = torch.minimum(idx, last_positive.clamp_min(0)[:, None])
+    return idx
 
 
 def residual_resample(log_weights, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -213,25 +247,75 @@ def bilinear_log_likelihood(log_likelihood: torch.Tensor, positions: torch.Tenso
     keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
     """
     b, h, w = log_likelihood.shape
-    r = positions[..., 0].clamp(0, h - 1)
-    c = positions[..., 1].clamp(0, w - 1)
-    r0, c0 = r.floor(), c.floor()
-    fr, fc = r - r0, c - c0
-    # the four corners as planes of one (B, 4, N) tensor, read by one gather: with the corner axis in
-    # the middle every op runs over whole contiguous planes, faster than a (B, N, 4) stack reduced over
-    # its size-4 last axis, and the maximum and the corner-by-corner sum give the same values
-    top_left = r0.long() * w + c0.long()
-    down = torch.where(r0 < h - 1, w, 0)
-    right = (c0 < w - 1).long()
-    cells = torch.cat([top_left, top_left + right, top_left + down, top_left + down + right], dim=1)
-    vals = log_likelihood.reshape(b, h * w).gather(1, cells).view(b, 4, -1)
-    gr, gc = 1 - fr, 1 - fc
-    weights = torch.stack([gr * gc, gr * fc, fr * gc, fr * fc], dim=1)
+    padded = _padded_map(b, h, w, log_likelihood.dtype, log_likelihood.device)
+    padded[:, : h * w].view(b, h, w).copy_(log_likelihood)
+    return _bilinear_planar(padded, positions.transpose(1, 2), h, w)
+
+
+def _padded_map(b: int, h: int, w: int, dtype, device) -> torch.Tensor:
+    """A ``(B, H W + W + 1)`` buffer for a flattened map: the corners right of the last column and below the
+    last row then index into it (their bilinear weight is 0; the 0 they read there is not +inf)."""
+    return torch.zeros(b, h * w + w + 1, dtype=dtype, device=device)
+
+
+def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int, work=None) -> torch.Tensor:
+    """:func:`bilinear_log_likelihood` on a map already copied into :func:`_padded_map`'s buffer, at positions
+    given as ``(B, 2, N)`` (row plane, column plane).
+
+    The four corners are planes of one ``(B, 4, N)`` tensor read by one gather: with the corner axis in the
+    middle every op runs over whole contiguous planes. A corner of zero weight (a position on the last row
+    or column of centres, or exactly on a centre line) reads whatever lies one cell on; ``log 0 = -inf``
+    removes it from the sum whatever it reads, so no per-particle edge test is needed.
+
+    ``work`` (:class:`_Workspace`) holds preallocated buffers for the ``(B, 4, N)`` intermediates: at
+    ``(8, 4, 1000)`` and beyond they are 128 KB and more, and fresh memory of that size for every update
+    (pages the allocator takes from the OS and gives back) cost more than some of the ops that fill it.
+    """
+    b, _, n = planar.shape
+    if work is None:
+        work = _Workspace(b, n, planar.device)
+    # outside the centre lattice: the edge cell (edge replication)
+    if h == w:
+        q = planar.clamp(0, h - 1)
+    else:
+        q = torch.stack([planar[:, 0].clamp(0, h - 1), planar[:, 1].clamp(0, w - 1)], dim=1)
+    q0 = q.floor()
+    f = q - q0  # (B, 2, N) fractional row and column
+    top_left = q0[:, 1].add(q0[:, 0], alpha=w).long()  # exact: small integers in float
+    cells = torch.add(top_left[:, None, :], _corner_offsets(w, planar.device), out=work.cells)
+    vals = torch.gather(padded, 1, cells.view(b, 4 * n), out=work.vals).view(b, 4, n)
+    g = torch.stack([1 - f, f], dim=2, out=work.axis_weights)  # (B, axis, 2, N): (1 - f, f) per axis
+    # beta[b, i, j] = g[b, row, i] * g[b, col, j]: (1-fr)(1-fc), (1-fr) fc, fr (1-fc), fr fc
+    beta = torch.mul(g[:, 0, :, None], g[:, 1, None], out=work.corner_weights)
+    terms = beta.view(b, 4, n).log_().add_(vals)
     # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
-    terms = weights.log() + vals
-    peak = terms.amax(dim=1)
-    peak = peak.masked_fill(peak.abs() == math.inf, 0.0)  # all four -inf: log 0 = -inf, not NaN
-    return (terms - peak[:, None]).exp().sum(dim=1).log() + peak
+    # All four -inf: the clamp keeps the peak finite, so the result is log 0 = -inf, not NaN.
+    peak = terms.amax(dim=1).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    return terms.sub_(peak[:, None]).exp_().sum(dim=1).log_().add_(peak)
+
+
+_FLOAT_MAX = torch.finfo(torch.float32).max
+
+
+class _Workspace:
+    """Buffers for :func:`_bilinear_planar` at ``B`` filters of ``N`` particles, reused by every update."""
+
+    def __init__(self, b: int, n: int, device):
+        self.cells = torch.empty(b, 4, n, dtype=torch.long, device=device)
+        self.vals = torch.empty(b, 4 * n, dtype=torch.float32, device=device)
+        self.axis_weights = torch.empty(b, 2, 2, n, dtype=torch.float32, device=device)
+        self.corner_weights = torch.empty(b, 2, 2, n, dtype=torch.float32, device=device)
+
+
+_OFFSETS: dict = {}
+
+
+def _corner_offsets(w: int, device) -> torch.Tensor:
+    """``(1, 4, 1)`` flat offsets of the four corners from the top-left one: 0, right, down, down-right."""
+    key = (w, str(device))
+    if key not in _OFFSETS:
+        _OFFSETS[key] = torch.tensor([0, 1, w, w + 1], device=device).view(1, 4, 1)
+    return _OFFSETS[key]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -247,6 +331,12 @@ def _clamp_to_grid(pos: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """
     hi = torch.tensor([h - 0.5 - 1e-3, w - 0.5 - 1e-3], device=pos.device, dtype=pos.dtype)
     return torch.minimum(pos.clamp_min(-0.5), hi)
+
+
+def _planar(positions: torch.Tensor) -> torch.Tensor:
+    """A copy of ``(B, N, 2)`` positions stored as ``(B, 2, N)``: the filter works on the rows and columns
+    as two contiguous planes, and ``positions`` is their ``(B, N, 2)`` transpose (a view)."""
+    return positions.transpose(1, 2).contiguous().transpose(1, 2)
 
 
 class ParticleFilter(Filter):
@@ -340,7 +430,7 @@ class ParticleFilter(Filter):
         self.render = render
         self.belief_floor = belief_floor
         self.on_degenerate = on_degenerate
-        self.positions: torch.Tensor | None = None  # (B, N, 2) float32 (row, col)
+        self.positions: torch.Tensor | None = None  # (B, N, 2) float32 (row, col), a view of (B, 2, N) planes
         self.log_weights: torch.Tensor | None = None  # (B, N) float32, logsumexp over N = 0
         self.num_resamples: torch.Tensor | None = None  # (B,) long, resampling events since reset
         self.last_degenerate: torch.Tensor | None = None  # (B,) bool, filters reset by the last update
@@ -353,8 +443,9 @@ class ParticleFilter(Filter):
         by sampling a cell ``s ~ prior`` and then a uniform position inside that cell. Weights ``1/N``."""
         image = self._begin_episode(image)
         self._log_prior = None if prior is None else check_prior(prior, image)
+        self._episode_constants(image)
         b = image.shape[0]
-        self.positions = self._sample_prior(torch.arange(b, device=image.device))
+        self.positions = _planar(self._sample_prior(torch.arange(b, device=image.device)))
         self.log_weights = torch.full(
             (b, self.num_particles), -math.log(self.num_particles), dtype=torch.float32, device=image.device
         )
@@ -363,68 +454,141 @@ class ParticleFilter(Filter):
         self._cache = None
         return self
 
+    def _episode_constants(self, image: torch.Tensor) -> None:
+        """What every predict and update of the episode reuses, built once per ``reset`` (or ``to``)."""
+        b, h, w = image.shape
+        device = image.device
+        self._deltas = move_deltas(device, torch.float32)
+        self._padded = _padded_map(b, h, w, torch.float32, device)
+        self._work = _Workspace(b, self.num_particles, device)
+
     def predict(self, action) -> ParticleFilter:
         """``x_i <- move(x_i, d_i) + eps_i``: ``d_i`` is the commanded move, or with probability
-        ``transition_noise`` one of the other three; a move off the grid stays put; ``eps_i`` is the jitter."""
-        action = self._check_action(action)
+        ``transition_noise`` one of the other three; a move off the grid stays put; ``eps_i`` is the jitter.
+
+        Computed on the ``(B, 2, N)`` view of the particles (``positions`` is its ``(B, N, 2)`` transpose):
+        there every per-axis constant broadcasts along contiguous rows of N values.
+        """
+        action = self._action(action)
         b, n = self.log_weights.shape
-        h, w = self.grid_shape
+        h, w = self.image.shape[1:]
         device = self.positions.device
-        deltas = move_deltas(device, torch.float32)
+        planar = self.positions.transpose(1, 2)
         if self.transition_noise > 0:
             direction = action[:, None].expand(b, n)
             slip = _uniform((b, n), self.generator, device) < self.transition_noise
             # (a + k) mod 4 for k uniform in {1, 2, 3} is each of the other three moves with probability 1/3.
             k = (_uniform((b, n), self.generator, device) * 3).floor().long().clamp_max(2) + 1
             direction = torch.where(slip, (direction + k) % NUM_MOVES, direction)
-            moved = self.positions + deltas[direction]
-        else:  # every particle of a filter moves alike: one (B, 1, 2) offset, no (B, N) table lookup
-            moved = self.positions + deltas[action][:, None, :]
-        cell = (moved + 0.5).floor()
-        size = torch.tensor([h, w], device=device, dtype=torch.float32)
-        on_grid = ((cell >= 0) & (cell < size)).all(dim=-1, keepdim=True)
-        pos = torch.where(on_grid, moved, self.positions)
+            delta = self._deltas[direction].transpose(1, 2)
+        else:  # every particle of a filter moves alike: one (B, 2, 1) offset, no (B, N) table lookup
+            delta = self._deltas.index_select(0, action)[:, :, None]  # index_select: no advanced indexing
+        moved = planar + delta
+        # A move changes one axis; its destination cell floor(x + 1/2) is on the grid iff it equals its
+        # clamp to 0..size-1, and the move is then taken: x + d * inside, inside = 1 - |cell - clamp(cell)|
+        # in {0, 1} (the cell is at most one off the grid). The other axis has d = 0 and keeps its value.
+        # Float arithmetic, not comparisons and torch.where: on the CPU, ops that make or read bool
+        # tensors of this size run several times slower than float arithmetic on the same elements.
+        cell = (moved + 0.5).floor_()
+        if h == w:
+            off = cell - cell.clamp(0, h - 1)
+        else:
+            off = cell - torch.stack([cell[:, 0].clamp(0, h - 1), cell[:, 1].clamp(0, w - 1)], dim=1)
+        pos = planar + delta * off.abs_().neg_().add_(1)
         if self.motion_noise > 0:
-            pos = _clamp_to_grid(pos + self.motion_noise * _normal((b, n, 2), self.generator, device), h, w)
-        self.positions = pos
+            # the same draws as a (B, N, 2) tensor, so a seed gives the particles it always gave
+            jitter = _normal((b, n, 2), self.generator, device).transpose(1, 2) * self.motion_noise
+            pos = pos.add_(jitter)
+            if h == w:  # _clamp_to_grid, with scalar bounds where both axes share them
+                pos.clamp_(-0.5, h - 0.5 - 1e-3)
+            else:
+                pos[:, 0].clamp_(-0.5, h - 0.5 - 1e-3)
+                pos[:, 1].clamp_(-0.5, w - 0.5 - 1e-3)
+        self.positions = pos.transpose(1, 2)
         self._cache = None
         return self
 
+    def _action(self, action) -> torch.Tensor:
+        """The action check of :meth:`_check_action` at the cost of one small copy in the common case (a
+        ``(B,)`` long tensor on the filter's device, values in 0..3); anything else takes the full check,
+        which raises the error that says what was wrong."""
+        self._require_reset()
+        if (
+            isinstance(action, torch.Tensor)
+            and action.dtype == torch.long
+            and action.shape == (self.image.shape[0],)
+            and action.device == self.image.device
+        ):
+            values = action.tolist()
+            if min(values) >= 0 and max(values) < NUM_MOVES:
+                return action
+        return self._check_action(action)
+
+    def _checked_log_likelihood(self, observation: Any, action: torch.Tensor) -> torch.Tensor:
+        """What :meth:`_log_likelihood` returns (the observation model's map, or the one :meth:`step_moves`
+        computed for this move, validated, times ``likelihood_scale``), validated by one reduction: the map's
+        maximum is NaN or +inf exactly when it holds a NaN or a +inf (-inf cells are allowed), and only then
+        does the full check run, to name the offending cell."""
+        given = self._given_loglik
+        loglik = (
+            given if given is not None else self.observation_model(observation, action, self.image_encoding)
+        )
+        shape = (self.image.shape[0], *self.image.shape[1:])
+        if not (
+            isinstance(loglik, torch.Tensor)
+            and loglik.is_floating_point()
+            and tuple(loglik.shape) == shape
+            and float(loglik.amax()) < math.inf
+        ):
+            loglik = check_log_likelihood(loglik, shape)
+        beta = getattr(self, "likelihood_scale", 1.0)
+        return loglik if beta == 1.0 else beta * loglik
+
     def update(self, observation: Any, action) -> ParticleFilter:
         """``log w_i <- log w_i + log L(x_i)``, normalised in log space; resample where ``ESS/N < threshold``."""
-        loglik = self._log_likelihood(observation, action).to(torch.float32)
-        ll = bilinear_log_likelihood(loglik, self.positions)
+        action = self._action(action)
+        loglik = self._checked_log_likelihood(observation, action)
+        b, h, w = self.image.shape
+        n = self.num_particles
+        self._padded[:, : h * w].view(b, h, w).copy_(loglik)  # float32, as the particles
+        planar = self.positions.transpose(1, 2)  # (B, 2, N); contiguous when the filter wrote it
+        ll = _bilinear_planar(self._padded, planar, h, w, self._work)
         log_w = self.log_weights + ll
         log_z = torch.logsumexp(log_w, dim=1)
-        bad = ~torch.isfinite(log_z)
-        any_bad = bool(bad.any())
+        # log_z is finite or -inf (every weight and likelihood is < +inf): one reduction tells which
+        any_bad = not bool(log_z.amin() > -math.inf)
+        bad = torch.isneginf(log_z) if any_bad else None
         if any_bad and self.on_degenerate == "raise":
             raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
         log_w = log_w - (torch.where(bad, torch.zeros_like(log_z), log_z) if any_bad else log_z)[:, None]
-        positions = self.positions
         if any_bad:  # on_degenerate == "reset"
             rows = bad.nonzero().flatten()
-            positions = positions.clone()
-            positions[rows] = self._sample_prior(rows)
-            log_w[rows] = -math.log(self.num_particles)
-        self.last_degenerate = bad
-        need = (effective_sample_size(log_w) < self.ess_threshold * self.num_particles) & ~bad
-        n_need = int(need.sum())
-        if n_need == need.numel():  # every filter resamples (the common case): no row selection
-            # the public resamplers' softmax, without their input checks
-            idx = _FROM_WEIGHTS[self.resampling](torch.softmax(log_w.double(), dim=1), self.generator)
-            positions = positions.gather(1, idx[..., None].expand(-1, -1, 2))
-            log_w = torch.full_like(log_w, -math.log(self.num_particles))
-            self.num_resamples = self.num_resamples + 1
-        elif n_need:
-            rows = need.nonzero().flatten()
-            weights = torch.softmax(log_w[rows].double(), dim=1)
-            idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
-            positions = positions.clone()
-            positions[rows] = positions[rows].gather(1, idx[..., None].expand(-1, -1, 2))
-            log_w[rows] = -math.log(self.num_particles)
-            self.num_resamples = self.num_resamples + need.long()
-        self.positions = positions
+            planar = planar.clone()
+            planar[rows] = self._sample_prior(rows).transpose(1, 2)
+            log_w[rows] = -math.log(n)
+            self.last_degenerate = bad
+        else:
+            self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
+        if self.ess_threshold > 0:  # (ESS < 0 never holds)
+            need = effective_sample_size(log_w) < self.ess_threshold * n
+            if any_bad:
+                need &= ~bad
+            n_need = int(need.sum())
+            if n_need == b:  # every filter resamples (the common case): no row selection
+                # the public resamplers' softmax, without their input checks
+                idx = _FROM_WEIGHTS[self.resampling](torch.softmax(log_w.double(), dim=1), self.generator)
+                planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
+                log_w = torch.full_like(log_w, -math.log(n))
+                self.num_resamples = self.num_resamples + 1
+            elif n_need:
+                rows = need.nonzero().flatten()
+                weights = torch.softmax(log_w[rows].double(), dim=1)
+                idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
+                planar = planar.clone()
+                planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
+                log_w[rows] = -math.log(n)
+                self.num_resamples = self.num_resamples + need.long()
+        self.positions = planar.transpose(1, 2)
         self.log_weights = log_w
         self._cache = None
         return self
@@ -492,7 +656,7 @@ class ParticleFilter(Filter):
             if not torch.isfinite(log_z).all():
                 raise ValueError("log_weights: a filter has every particle at zero weight")
             lw = lw.float() - log_z
-        self.positions = pos.float().clone()
+        self.positions = _planar(pos.float())
         self.log_weights = lw
         self._cache = None
         return self
@@ -504,6 +668,7 @@ class ParticleFilter(Filter):
         if self.image is not None:
             self.image = self.image.to(device)
             self._begin_episode(self.image)
+            self._episode_constants(self.image)
             self.positions = self.positions.to(device)
             self.log_weights = self.log_weights.to(device)
             self.num_resamples = self.num_resamples.to(device)

@@ -23,6 +23,7 @@ from torch import nn
 from .actions import MOVE_DELTAS, NUM_MOVES
 from .base import exp_flush
 from .checks import check_action, check_shape
+from .registry import register_model
 
 
 class KernelTransition(nn.Module):
@@ -288,6 +289,7 @@ def _logsumexp_terms(terms: list[torch.Tensor]) -> torch.Tensor:
     return torch.where(empty, -math.inf, total.clamp_min(1.0).log() + safe)
 
 
+@register_model
 class ShiftTransition(KernelTransition):
     """The exact motion model of one commanded pixel move.
 
@@ -322,6 +324,7 @@ class ShiftTransition(KernelTransition):
         return {"noise": self.noise}
 
 
+@register_model
 class ConvTransition(KernelTransition):
     """The paper's learned f_T: one ``k x k`` kernel per action (a single 2-D convolution layer).
 

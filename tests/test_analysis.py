@@ -59,7 +59,9 @@ def test_calibrate_filter_picks_a_scale_and_saves_it(tmp_path):
     model = FactorizedObservationModel(image_size=64, tau=16, feature_dim=4, base_channels=4, depth=2)
     tb.HistogramFilter(tb.ConvTransition(), model).save_pretrained(tmp_path / "f")
     rep = calibrate_filter.main(
-        calibrate_filter.Args(filter=tmp_path / "f", data=tmp_path / "d", scales=(0.1, 1.0), val_fraction=0.5)
+        calibrate_filter.Args(
+            filter=tmp_path / "f", data=tmp_path / "d", likelihood_scales=(0.1, 1.0), val_fraction=0.5
+        )
     )
     assert rep["chosen_likelihood_scale"] in (0.1, 1.0)
     best = min(rep["table"].values(), key=lambda r: r["mean_nll"])

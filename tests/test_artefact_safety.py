@@ -48,8 +48,10 @@ def filter_copy(walks_and_filter, tmp_path):
 @pytest.mark.parametrize("scales", [(-1.0, 0.0), (0.0,), (float("nan"),), ()])
 def test_calibration_refuses_bad_scales_before_touching_the_filter(walks_and_filter, filter_copy, scales):
     before = _digests(filter_copy)
-    args = calibrate_filter.Args(filter=filter_copy, data=walks_and_filter / "d", scales=scales, episodes=2)
-    with pytest.raises(ArgumentError, match="--scales"):
+    args = calibrate_filter.Args(
+        filter=filter_copy, data=walks_and_filter / "d", likelihood_scales=scales, episodes=2
+    )
+    with pytest.raises(ArgumentError, match="--likelihood-scales"):
         calibrate_filter.main(args)
     assert _digests(filter_copy) == before
     assert tb.HistogramFilter.from_pretrained(filter_copy).likelihood_scale == 1.0
@@ -59,18 +61,18 @@ def test_calibration_keeps_the_filter_when_the_new_one_does_not_reload(
     walks_and_filter, filter_copy, monkeypatch
 ):
     before = _digests(filter_copy)
-    real = pretrained.from_pretrained
+    real = tb.HistogramFilter.from_pretrained
     calls = []
 
-    def refuse_the_second_load(path, **kw):
+    def refuse_the_second_load(cls, path, **kw):
         calls.append(path)
         if len(calls) == 2:  # the reload of the calibrated copy
             raise pretrained.PretrainedError(f"{path}: simulated unreadable result")
         return real(path, **kw)
 
-    monkeypatch.setattr(pretrained, "from_pretrained", refuse_the_second_load)
+    monkeypatch.setattr(tb.HistogramFilter, "from_pretrained", classmethod(refuse_the_second_load))
     args = calibrate_filter.Args(
-        filter=filter_copy, data=walks_and_filter / "d", scales=(0.1, 1.0), val_fraction=0.5
+        filter=filter_copy, data=walks_and_filter / "d", likelihood_scales=(0.1, 1.0), val_fraction=0.5
     )
     with pytest.raises(pretrained.PretrainedError, match="simulated"):
         calibrate_filter.main(args)
@@ -80,9 +82,10 @@ def test_calibration_keeps_the_filter_when_the_new_one_does_not_reload(
     assert sorted(p.name for p in filter_copy.parent.iterdir()) == ["f"], "staging directory left behind"
 
 
-def test_calibration_records_the_full_command_and_keeps_other_files(walks_and_filter, filter_copy):
+@pytest.mark.parametrize("flag", ["--likelihood-scales", "--scales"])  # --scales: the old spelling
+def test_calibration_records_the_full_command_and_keeps_other_files(walks_and_filter, filter_copy, flag):
     argv = ["--filter", str(filter_copy), "--data", str(walks_and_filter / "d")]
-    argv += ["--scales", "0.1", "1.0", "--val-fraction", "0.5", "--episodes", "3"]
+    argv += [flag, "0.1", "1.0", "--val-fraction", "0.5", "--episodes", "3"]
     run(calibrate_filter.main, calibrate_filter.Args, prog="python -m analysis.calibrate_filter", argv=argv)
     rep = json.loads((filter_copy / "calibration.json").read_text())
     assert rep["command"] == shlex.join(["python", "-m", "analysis.calibrate_filter", *argv])

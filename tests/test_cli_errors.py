@@ -85,6 +85,19 @@ def test_scripts_report_user_mistakes_in_one_line(tmp_path):
     _one_line_error(
         _run("-m", "analysis.filter_eval", "--filters", "learned-unet", "--unet", str(tmp_path / "u")), "--unet"
     )
+    _one_line_error(
+        _run("-m", "analysis.evaluate", "--agent", "random-belief", "--task", "drawer", "--scene", "mesh",
+             "--episodes", "3", "--seed", "1"),
+        "--scene", "drawer",
+    )  # fmt: skip
+    _one_line_error(
+        _run("-m", "analysis.sweep", "--agents", "random-belief", "--tasks", "navigation", "--episodes", "0",
+             "--results", str(tmp_path / "sweep"), "--dry-run"),
+        "--episodes", ">= 1",
+    )  # fmt: skip
+    assert not (tmp_path / "sweep").exists()
+    _one_line_error(_run("-m", "analysis.oracle", "evaluate", "--episodes", "0"), "--episodes")
+    _one_line_error(_run("-m", "analysis.build_meshes", "--rebuild", "--only", "teapot"), "--only", "teapot")
 
 
 HEAVY = ("torch", "mujoco", "trimesh")
@@ -101,7 +114,18 @@ def _imported(stderr: str) -> set[str]:
 
 @pytest.mark.parametrize(
     "module",
-    ["analysis.collect", "analysis.calibrate_filter", "analysis.train_filter", "paper_figures.make_figures"],
+    [
+        "analysis.collect",
+        "analysis.calibrate_filter",
+        "analysis.train_filter",
+        "analysis.evaluate",
+        "analysis.sweep",
+        "analysis.oracle",
+        "analysis.build_meshes",
+        "paper_figures.make_figures",
+        "paper_figures.make_all",
+        "benchmarks.plant_bugs",
+    ],
 )
 def test_help_answers_without_loading_torch_mujoco_or_trimesh(module):
     proc = _run("-X", "importtime", "-m", module, "--help")

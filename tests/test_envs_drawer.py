@@ -12,8 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import envs
-from envs import drawer
-from envs import drawer_sim as ds
+from envs.core import make_core
+from envs.sim import drawer as ds
+from envs.tasks import drawer
 from tactile_bayes import HistogramFilter, ShiftTransition, UniformObservation
 from tactile_bayes.actions import EAST, MOVE_DELTAS, NORTH, SOUTH, WEST
 
@@ -107,13 +108,12 @@ def test_the_drawer_moves_only_when_grasped_and_pulled(monkeypatch):
 
     # a grasp that closes on the handle but does not pull leaves it shut; the same grasp pulling opens it
     u = env.unwrapped
-    core = u._core
     no_pull = tuple(
         p if p[0] not in ("pull", "hold") else (p[0], ds.GRASP_REACH, p[2], p[3]) for p in drawer.GRASP_PHASES
     )
     for phases, opened in ((no_pull, False), (drawer.GRASP_PHASES, True)):
         monkeypatch.setattr(drawer, "GRASP_PHASES", phases)
-        core._grasp_plan = core._grasp_controls_template()
+        u.task.grasp_plan = drawer.grasp_controls_template()
         env.reset(seed=3)
         obs, reward, term, trunc, info = _run(env, u.oracle_actions())
         assert info["grasped"] and (info["drawer_opening"] >= drawer.OPEN_THRESHOLD) == opened
@@ -141,7 +141,7 @@ def test_grip_servos_exist_only_while_gripping():
 @given(seed=st.integers(0, 2**31 - 1), center=st.sampled_from(drawer.PRIOR_CENTERS))
 def test_the_prior_window_always_contains_the_true_state(seed, center):
     window = 11 if center == "gripper" else 37
-    env = drawer.DrawerOpeningEnv(prior_center=center, prior_window=window)
+    env = envs.DrawerOpeningEnv(prior_center=center, prior_window=window)
     obs, info = env.reset(seed=seed)
     b = obs["belief"]
     r, c = info["pixel"]
@@ -164,7 +164,7 @@ def test_the_prior_window_always_contains_the_true_state(seed, center):
 
 def test_a_handle_centred_prior_must_contain_the_gripper():
     with pytest.raises(ValueError, match="prior_window >= 37"):
-        drawer.DrawerOpeningEnv(prior_center="handle")
+        envs.DrawerOpeningEnv(prior_center="handle")
 
 
 def test_depth_image_shows_the_handle_where_the_projection_puts_it():
@@ -321,7 +321,7 @@ def test_render_and_record():
 
 def test_unstable_physics_ends_the_episode_with_sim_error(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to ./MUJOCO_LOG.TXT
-    env = drawer.DrawerOpeningEnv()
+    env = envs.DrawerOpeningEnv()
     obs0, _ = env.reset(seed=0)
     m = env.model
     for i in range(2):
@@ -338,7 +338,7 @@ def test_unstable_physics_ends_the_episode_with_sim_error(tmp_path, monkeypatch)
 
 
 def test_the_default_filter_is_the_registered_drawer_filter_when_it_fits(monkeypatch):
-    import envs.filters as filters
+    import envs.core.filters as filters
 
     made = []
 
@@ -356,7 +356,7 @@ def test_the_default_filter_is_the_registered_drawer_filter_when_it_fits(monkeyp
     assert made == [2]
     monkeypatch.setitem(filters._REGISTRY, "drawer", does_not_fit)
     with pytest.warns(UserWarning, match="skipped"):
-        env = drawer.DrawerOpeningEnv(tau=8)
+        env = envs.DrawerOpeningEnv(tau=8)
     assert isinstance(env.filter.observation_model, UniformObservation)  # fell back to "uniform"
 
 
@@ -396,7 +396,7 @@ def test_vector_env_agrees_exactly_with_separate_envs():
     # arithmetic may differ in the last bits between batch sizes)
     kwargs = dict(transition_noise=0.1, observation_noise=0.05, max_steps=5, filter="uniform")
     vec = envs.make_vec("DrawerOpening-v0", n, **kwargs)
-    singles = [drawer.DrawerOpeningEnv(**kwargs) for _ in range(n)]
+    singles = [envs.DrawerOpeningEnv(**kwargs) for _ in range(n)]
     obs, infos = vec.reset(seed=40)
     for i, e in enumerate(singles):
         s_obs, s_info = e.reset(seed=40 + i)
@@ -451,7 +451,7 @@ def test_generate_drawer_walks(tmp_path):
     recs = list(drawer.generate_drawer_walks(episodes=3, seed=7, actions=4, num_envs=2, tau=8))  # "uniform"
     again = list(drawer.generate_drawer_walks(episodes=3, seed=7, actions=4, num_envs=3, tau=8))
     assert len(recs) == 3 and _same(recs, again)  # batching does not change a walk
-    core = drawer.DrawerCore(num_envs=1, tau=8, filter="uniform")
+    core = make_core("drawer", num_envs=1, tau=8, filter="uniform")
     for i, rec in enumerate(recs):
         assert rec["pixels"].shape == (21, 2) and rec["pixels"].dtype == np.int16
         assert rec["actions"].shape == rec["moved"].shape == (20,) and rec["tactile"].shape == (20, 8, 2)
@@ -460,7 +460,7 @@ def test_generate_drawer_walks(tmp_path):
             np.diff(rec["pixels"].astype(int), axis=0), np.array(MOVE_DELTAS)[rec["moved"]]
         )
         # walk i is the episode of environment seed 7 + i, confined to the region around its handle
-        env = drawer.DrawerOpeningEnv(tau=8, filter="uniform")
+        env = envs.DrawerOpeningEnv(tau=8, filter="uniform")
         obs, info = env.reset(seed=int(rec["seeds"]))
         assert int(rec["seeds"]) == 7 + i
         np.testing.assert_array_equal(rec["depth"], obs["depth"])
@@ -481,7 +481,7 @@ def test_generate_drawer_walks(tmp_path):
 
 @pytest.mark.parametrize("action", [5, -1, 1.5, "a", True, np.array([1, 2]), None])
 def test_invalid_actions(action):
-    env = drawer.DrawerOpeningEnv()
+    env = envs.DrawerOpeningEnv()
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
         env.step(action)
@@ -511,7 +511,7 @@ def test_invalid_actions(action):
 )
 def test_bad_arguments(kwargs, match):
     with pytest.raises((ValueError, TypeError), match=match):
-        drawer.DrawerOpeningEnv(**kwargs)
+        envs.DrawerOpeningEnv(**kwargs)
 
 
 def test_bad_handles_and_calls():
@@ -520,11 +520,11 @@ def test_bad_handles_and_calls():
     with pytest.raises(ValueError, match="finite"):
         ds.Handle("knob", (("head", 0.04), ("thickness", float("nan")), ("stem", 0.01), ("clearance", 0.035)))
     with pytest.raises(RuntimeError, match="reset"):
-        drawer.DrawerOpeningEnv().step(0)
-    env = drawer.DrawerOpeningEnv()
+        envs.DrawerOpeningEnv().step(0)
+    env = envs.DrawerOpeningEnv()
     with pytest.raises(ValueError, match="options"):
         env.reset(seed=0, options={"handle": "bar"})
-    core = drawer.DrawerCore(num_envs=1, task="walk")  # the walk task has no GRASP
+    core = make_core("drawer", num_envs=1, walk=True)  # walks have no GRASP
     core.reset([0], [np.random.default_rng(0)])
     with pytest.raises(ValueError, match="GRASP"):
         core.step(np.array([GRASP]), active=[0])
@@ -534,7 +534,7 @@ def test_bad_handles_and_calls():
 
 def test_a_fixed_handle_is_kept_every_episode():
     h = ds.sample_handle(np.random.default_rng(4), "cup")
-    env = drawer.DrawerOpeningEnv(handles=h)
+    env = envs.DrawerOpeningEnv(handles=h)
     for seed in range(2):
         obs, info = env.reset(seed=seed)
         assert env.handle == h

@@ -11,8 +11,8 @@ import trimesh
 
 import envs
 from envs import DepthNoise, MeshObject, Primitive, Scene, sample_scene, sim
+from envs.core.filters import reset_rows
 from envs.depth_noise import preprocess
-from envs.filters import reset_rows
 from envs.scene import MAX_OBJECT_HEIGHT, MIN_OBJECT_HEIGHT, VIEW_SIZE
 from tactile_bayes import HistogramFilter, ShiftTransition, UniformObservation
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium.vector import AutoresetMode
 
 import envs
@@ -162,9 +163,9 @@ def test_vector_record_and_render():
 
 
 def test_walk_core_never_ends_an_episode_on_success():
-    from envs.tabletop import TabletopCore
+    from envs.core import make_core
 
-    core = TabletopCore(num_envs=2, task="walk", max_steps=4, record=True)
+    core = make_core("localization", num_envs=2, walk=True, max_steps=4, record=True)
     core.reset([0, 1], [np.random.default_rng(0), np.random.default_rng(1)])
     for _ in range(4):
         live = [i for i in range(2) if not core.rows[i].done]
@@ -191,3 +192,32 @@ def test_vector_env_with_the_learned_filter_agrees_to_float_rounding():
     for i in range(N):
         np.testing.assert_array_equal(obs["tactile"][i], single[i]["tactile"])
         np.testing.assert_allclose(obs["belief"][i], single[i]["belief"], rtol=1e-3, atol=1e-7)
+
+
+@pytest.mark.parametrize("env_id", ["TactileLocalization-v0", "DrawerOpening-v0"])
+def test_an_inactive_row_is_masked_not_stepped(env_id):
+    """A finished row (DISABLED autoreset) keeps its belief in the filter itself, the very same values,
+    while the other rows step and restart; what the agent sees is that belief, nothing substituted."""
+    vec = envs.make_vec(env_id, 3, autoreset_mode="disabled", nthread=0)
+    assert vec._core.filter_masks  # the shipped HistogramFilter masks rows
+    vec.reset(seed=11)
+    rng = np.random.default_rng(0)
+    frozen, after = None, 0
+    for _ in range(30):
+        a = rng.integers(0, 4, 3)
+        a[0] = 4 if env_id == "DrawerOpening-v0" else envs.WEST  # GRASP, or walk off the image
+        obs, _, term, trunc, _ = vec.step(a)
+        if frozen is not None:
+            after += 1
+        elif term[0] or trunc[0]:
+            frozen = (vec.filter.log_belief[0].clone(), obs["belief"][0].copy(), obs["tactile"][0].copy())
+        finished = term | trunc
+        if frozen is not None and finished[1:].any():  # restart the others, never row 0
+            obs, _ = vec.reset(options={"reset_mask": np.array([False, *finished[1:]])})
+        if frozen is not None:
+            assert torch.equal(vec.filter.log_belief[0], frozen[0])
+            np.testing.assert_array_equal(obs["belief"][0], frozen[1])
+            np.testing.assert_array_equal(obs["tactile"][0], frozen[2])
+            np.testing.assert_array_equal(obs["belief"], vec.filter.belief.numpy())  # nothing hidden
+    assert frozen is not None and after >= 10
+    vec.close()

@@ -82,8 +82,8 @@ def walk_filters() -> dict:
     import tactile_bayes as tb
 
     learned = tb.load_pretrained("tabletop")
-    obs = tb.TemperedObservation(learned.observation_model, learned.likelihood_scale)
-    return {
+    obs = learned.observation_model
+    filters = {
         "learned": learned,
         "particle": tb.ParticleFilter(
             obs, num_particles=200, generator=torch.Generator().manual_seed(3), on_degenerate="reset"
@@ -91,6 +91,9 @@ def walk_filters() -> dict:
         "kalman": tb.KalmanFilter(obs, on_degenerate="reset"),
         "ukf": tb.UnscentedKalmanFilter(obs, on_degenerate="reset"),
     }
+    for f in filters.values():  # the comparators get the learned filter's tempered likelihood
+        f.likelihood_scale = learned.likelihood_scale
+    return filters
 
 
 def run_walk(name: str, filt, walk: dict[str, np.ndarray], moves: bool = False) -> np.ndarray:

@@ -322,7 +322,9 @@ def test_tempered_update_matches_dense_filter_with_powered_likelihood():
 def test_conv_transition_pruning_drops_small_taps_and_renormalises():
     conv = ConvTransition(min_prob=1e-3)
     with torch.no_grad():
-        conv.logits.copy_(torch.log(torch.tensor([0.9, 0.0995, 0.0005] + [1e-9] * 6)).repeat(4, 1).reshape(4, 3, 3))
+        conv.logits.copy_(
+            torch.log(torch.tensor([0.9, 0.0995, 0.0005] + [1e-9] * 6)).repeat(4, 1).reshape(4, 3, 3)
+        )
     k = conv.kernel().flatten(1)
     torch.testing.assert_close(k[:, :2], torch.tensor([[0.9, 0.0995]]).expand(4, 2) / 0.9995)
     assert (k[:, 2:] == 0).all()
@@ -330,3 +332,109 @@ def test_conv_transition_pruning_drops_small_taps_and_renormalises():
     torch.testing.assert_close(conv(lb, torch.arange(4)).exp().sum(dim=(1, 2)), torch.ones(4))
     with pytest.raises(ValueError, match="min_prob"):
         ConvTransition(min_prob=1.0)
+
+
+def _masked_setup(b=4, h=6, w=5, m=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    lik = torch.randn(b, m, h, w, generator=g, dtype=torch.float64) * 3
+    acts = torch.randint(0, 4, (b, m), generator=g)
+    prior = torch.rand(b, h, w, generator=g, dtype=torch.float64)
+    image = torch.zeros(b, h, w, dtype=torch.float64)
+    return lik, acts, prior, image
+
+
+@pytest.mark.parametrize("likelihood_scale", [1.0, 0.4])
+def test_step_moves_with_active_leaves_inactive_rows_exactly_and_steps_the_others_as_usual(likelihood_scale):
+    lik, acts, prior, image = _masked_setup()
+    active = torch.tensor([True, False, True, False])
+    full = HistogramFilter(ShiftTransition(0.2), GivenLikelihood(), likelihood_scale=likelihood_scale)
+    masked = HistogramFilter(ShiftTransition(0.2), GivenLikelihood(), likelihood_scale=likelihood_scale)
+    full.reset(image, prior).step_moves(lik, acts)
+    masked.reset(image, prior)
+    before = masked.log_belief.clone()
+    junk = lik.clone()
+    junk[~active] = -math.inf  # an inactive row's reading is ignored, even one that rules out every cell
+    junk[1, 0, 0, 0] = math.nan
+    masked.step_moves(junk, acts, active=active)
+    assert torch.equal(masked.log_belief[active], full.log_belief[active])
+    assert torch.equal(masked.log_belief[~active], before[~active])
+    assert not masked.last_degenerate.any()
+    # all True is the unmasked step, bit for bit
+    again = HistogramFilter(ShiftTransition(0.2), GivenLikelihood(), likelihood_scale=likelihood_scale)
+    again.reset(image, prior).step_moves(lik, acts, active=torch.ones(4, dtype=torch.bool))
+    assert torch.equal(again.log_belief, full.log_belief)
+
+
+def test_step_moves_active_keeps_inactive_rows_when_an_active_row_is_degenerate():
+    lik, acts, prior, image = _masked_setup()
+    lik[0] = -math.inf  # active row 0: degenerate
+    f = HistogramFilter(ShiftTransition(), GivenLikelihood(), on_degenerate="reset").reset(image, prior)
+    start = f.log_belief.clone()
+    active = torch.tensor([True, True, False, True])
+    f.step_moves(lik, acts, active=active)
+    assert torch.equal(f.log_belief[2], start[2]) and f.last_degenerate.tolist() == [
+        True,
+        False,
+        False,
+        False,
+    ]
+    strict = HistogramFilter(ShiftTransition(), GivenLikelihood()).reset(image, prior)
+    with pytest.raises(DegenerateLikelihoodError, match=r"\[0\]"):
+        strict.step_moves(lik, acts, active=active)
+    assert torch.equal(strict.log_belief[2], start[2])
+
+
+@pytest.mark.parametrize(
+    "active, error, match",
+    [
+        (torch.tensor([1, 0, 1, 1]), TypeError, "active: expected a bool tensor"),
+        (torch.tensor([True, False]), ValueError, r"active: expected shape \(B,\) = \(4,\)"),
+    ],
+)
+def test_step_moves_active_is_validated(active, error, match):
+    lik, acts, prior, image = _masked_setup()
+    f = HistogramFilter(ShiftTransition(), GivenLikelihood()).reset(image, prior)
+    with pytest.raises(error, match=match):
+        f.step_moves(lik, acts, active=active)
+
+
+def test_a_filter_that_cannot_mask_rows_says_so():
+    from tactile_bayes import KalmanFilter
+
+    lik, acts, prior, image = _masked_setup()
+    f = KalmanFilter(GivenLikelihood()).reset(image.float(), prior.float())
+    with pytest.raises(TypeError, match="cannot leave some rows untouched"):
+        f.step_moves(lik.float(), acts, active=torch.tensor([True, False, True, True]))
+
+
+def test_step_moves_active_with_a_model_scoring_all_moves_in_one_call():
+    from tactile_bayes.models import FactorizedObservationModel
+
+    torch.manual_seed(0)
+    model = FactorizedObservationModel(image_size=16, tau=4, feature_dim=4, base_channels=4, depth=2)
+    g = torch.Generator().manual_seed(1)
+    image, obs = torch.rand(3, 16, 16, generator=g), torch.randn(3, 5, 4, 2, generator=g)
+    acts = torch.randint(0, 4, (3, 5), generator=g)
+    active = torch.tensor([False, True, True])
+    with torch.inference_mode():
+        full = HistogramFilter(ConvTransition(), model).reset(image)
+        masked = HistogramFilter(ConvTransition(), model).reset(image)
+        start = masked.log_belief.clone()
+        full.step_moves(obs, acts)
+        masked.step_moves(obs, acts, active=active)
+    assert torch.equal(masked.log_belief[active], full.log_belief[active])
+    assert torch.equal(masked.log_belief[0], start[0])
+
+
+def test_set_log_belief_restores_a_saved_belief_and_refuses_bad_ones():
+    lik, acts, prior, image = _masked_setup()
+    f = HistogramFilter(ShiftTransition(0.1), GivenLikelihood()).reset(image, prior).step_moves(lik, acts)
+    saved = f.log_belief.clone()
+    f.reset(image).set_log_belief(saved + 3.0)  # an unnormalised copy is renormalised
+    torch.testing.assert_close(f.log_belief, saved, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="expected shape"):
+        f.set_log_belief(saved[:2])
+    with pytest.raises(ValueError, match="NaN or \\+inf"):
+        f.set_log_belief(torch.full_like(saved, math.nan))
+    with pytest.raises(ValueError, match="zero total probability"):
+        f.set_log_belief(torch.full_like(saved, -math.inf))

@@ -12,6 +12,7 @@ import torch
 import trimesh
 
 import envs
+from analysis import build_meshes
 from envs import meshes as M
 from envs.depth_noise import DepthNoise, check_depth_noise
 from envs.scene import VIEW_SIZE, MeshObject, Primitive, Scene
@@ -100,7 +101,7 @@ def test_a_first_decomposition_shows_progress_and_the_cache_can_be_cleared(tmp_p
 def test_the_clear_cache_command_empties_the_cache(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(M.CACHE_ENV, str(tmp_path))
     M.user_mesh_asset(_small_box(), progress=False)
-    assert M.main(["--clear-cache"]) == 0
+    assert build_meshes.main(["--clear-cache"]) == 0
     assert "removed 1 cached decomposition" in capsys.readouterr().out
     assert not list((tmp_path / "meshes").glob("*.npz"))
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from analysis import build_meshes
 from envs import meshes as M
 
 CM = 0.01
@@ -191,8 +192,33 @@ def test_a_stale_or_damaged_asset_is_detected(tmp_path):
 
 
 def test_check_command_finds_the_shipped_assets_current(capsys):
-    assert M.main(["--check"]) == 0
+    assert M.stale_assets() == []
+    assert build_meshes.main(["--check"]) == 0
     assert "20/20 assets current" in capsys.readouterr().out
+
+
+def test_a_stale_asset_fails_the_check(tmp_path, monkeypatch, capsys):
+    assets = tmp_path / "meshes"
+    shutil.copytree(M.ASSET_DIR, assets)
+    with np.load(assets / "mug.npz", allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    data["mesh_hash"] = np.array("0" * 64)
+    np.savez(assets / "mug.npz", **data)
+    (assets / "tray.npz").unlink()
+    monkeypatch.setattr(M, "ASSET_DIR", assets)
+    assert M.stale_assets() == ["mug", "tray"]
+    assert build_meshes.main(["--check"]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == "stale or missing: mug, tray"
+
+
+def test_the_command_line_refuses_what_it_cannot_do(capsys):
+    for argv, words in (([], "nothing to do"), (["--rebuild", "--only", "teapot"], "--only: unknown mesh"),
+                        (["--only", "mug"], "add --rebuild")):  # fmt: skip
+        with pytest.raises(SystemExit) as exit_:
+            build_meshes.main(argv)
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("python -m analysis.build_meshes: error: ") and words in err, err
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
-"""The oracle observation model: sweeps of the real simulator, its likelihood, and a filter that uses it.
+"""The oracle observation model (envs.oracle): sweeps of the real simulator, its likelihood; and its
+analysis (analysis.oracle): a filter that uses it, the noise-model fit, the command line.
 
 One module-scoped batch of uncluttered random walks (and the oracle built from their seeds) serves the
-tests on recorded walks; the sweep of a scene is the expensive part (~2-3 s per scene on 2 cores).
+tests on recorded walks; the sweep of a scene is the expensive part (seconds per scene).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import pytest
 import torch
 
 import tactile_bayes as tb
+from analysis import oracle as oracle_analysis
+from analysis.oracle import filter_scores, fit_noise_model
 from analysis.walks import generate_walks
 from envs import Primitive, Scene
 from envs.oracle import (
@@ -21,8 +24,6 @@ from envs.oracle import (
     NoiseModel,
     OracleEncoding,
     SimulatedObservationModel,
-    filter_scores,
-    fit_noise_model,
     sweep_paths,
 )
 from tactile_bayes.actions import EAST, NORTH, SOUTH, WEST
@@ -73,7 +74,7 @@ def _dense_reference(model: SimulatedObservationModel, o: torch.Tensor, a: torch
         return torch.logaddexp(out[0], out[1]).sum(-1)
 
     s_pix, s_free = log_p(flat - e), log_p(flat)  # (B, 4, H, W), (B, 1, 1, 1)
-    per_dir = nz.evidence_weight * torch.logaddexp(
+    per_dir = nz.likelihood_scale * torch.logaddexp(
         s_pix + math.log1p(-nz.move_outlier), s_free + math.log(nz.move_outlier)
     )
     n = model.transition_noise
@@ -179,7 +180,7 @@ def test_likelihood_is_finite_for_extreme_readings_and_bounded_below_by_free_spa
         # the move-level outlier: no pixel is more than beta * log(1 / rho) below the free-space value
         free = ll[:, 0, 0]  # row 0 is free space in _tiny
         gap = free[:, None, None] - ll
-        bound = DEFAULT_NOISE.evidence_weight * -math.log(DEFAULT_NOISE.move_outlier)
+        bound = DEFAULT_NOISE.likelihood_scale * -math.log(DEFAULT_NOISE.move_outlier)
         assert float(gap.max()) <= bound + 1e-4
 
 
@@ -199,9 +200,8 @@ def test_true_pixel_ranks_high_on_contact_moves(walks, oracle):
         frac = (ll > true[:, None, None]).flatten(1).float().mean(dim=1)
         ranks.append(frac[contact])
     ranks = torch.cat(ranks)
-    # measured here: 151 contact moves, median 0, 64 % in the top 3 %; on 48 held-out walks (894 moves) the
-    # median is 0.05 % and 66 % are in the top 3 %. The rest are path-dependent mismatches, which the move
-    # outlier ranks just below the free-space cells (never far below: see the bound test above).
+    # most contact moves rank the truth in the top 3 %; the rest are path-dependent mismatches, which the
+    # move outlier ranks just below the free-space cells (never far below: see the bound test above)
     assert len(ranks) >= 100
     top = float((ranks < 0.03).float().mean())
     assert float(ranks.median()) < 0.03 and top >= 0.5, (float(ranks.median()), top)
@@ -211,12 +211,11 @@ def test_histogram_filter_with_the_oracle_localises_walks_that_touch(walks, orac
     scores = filter_scores(oracle, walks)
     touched = np.abs(walks["tactile"]).max(axis=(1, 2, 3)) > 0.5
     ok = scores["final_l1"] <= 1
-    # Measured here: 4 of 6 walks localised, 4 of the 5 that touch an object (the 6th never does, and no
-    # tactile model can place it); on 100 held-out walks 61 %, 58 of the 59 that touch (envs.oracle's
-    # docstring). Conservative bounds:
+    # Conservative bounds: a walk that never touches an object cannot be placed by any tactile model, and
+    # most that touch one are (REPRODUCTION.md, "The simulator oracle", has the scores on held-out walks).
     assert ok.mean() >= 0.5 and ok[touched].mean() >= 0.6, (scores["final_l1"], touched)
     assert scores["mean_nll"] < math.log(64 * 64)  # better than the uniform prior on average over all moves
-    # not overconfident: the 90 % credible regions hold the truth (measured: in 85 % of all moves here)
+    # not overconfident: the 90 % credible regions hold the truth in most moves
     assert scores["coverage"][0.9] >= 0.75, scores["coverage"]
     again = filter_scores(oracle, walks)  # same inputs, same result, bit for bit
     np.testing.assert_array_equal(again["final_nll_per_episode"], scores["final_nll_per_episode"])
@@ -232,6 +231,39 @@ def test_fitting_improves_a_badly_calibrated_noise_model(walks, oracle):
     assert model.noise is start  # the model is left as it was
     assert info["evaluations"] == 7 and info["mean_nll"] < before - 0.5, (before, info)
     assert fitted != start
+
+
+def test_the_evaluate_command_scores_the_walks_it_records_batch_by_batch(walks, oracle, capsys):
+    # two walks, one oracle each: the same per-episode scores as one filter over both (the fixture's)
+    out = oracle_analysis.main(["evaluate", "--episodes", "2", "--seed", str(WALK_SEED), "--batch", "1"])
+    part = {k: v[:2] for k, v in walks.items()}
+    both = SimulatedObservationModel(oracle.expected_readings()[:2], oracle.depth[:2])
+    ref = filter_scores(both, part)
+    assert out["episodes"] == 2 and out["noise"] == DEFAULT_NOISE.as_dict()
+    assert out["final_l1"] == pytest.approx(float(ref["final_l1"].mean()))
+    assert out["success"] == pytest.approx(ref["success"])
+    assert out["mean_nll"] == pytest.approx(ref["mean_nll"], rel=1e-5)
+    assert out["final_nll"] == pytest.approx(ref["final_nll"], rel=1e-5)
+    assert '"mean_nll"' in capsys.readouterr().out  # and printed as JSON
+
+
+def test_the_fit_command_reports_the_fit_it_made(capsys):
+    out = oracle_analysis.main(["fit", "--episodes", "1", "--seed", str(WALK_SEED), "--max-evaluations", "7"])
+    assert out["evaluations"] == 7 and out["mean_nll"] <= out["start"]["mean_nll"]
+    fitted = NoiseModel(**out["fitted"])  # a valid noise model, in the dataclass's own field names
+    assert set(out["fitted"]) == set(DEFAULT_NOISE.as_dict())
+    assert fitted != NoiseModel(**oracle_analysis.FIT_START)
+    assert '"fitted"' in capsys.readouterr().out
+
+
+def test_the_command_line_refuses_bad_values_in_one_line(capsys):
+    for argv, flag in ((["evaluate", "--episodes", "0"], "--episodes"), (["fit", "--max-evaluations", "0"], "--max"),
+                       (["evaluate", "--batch", "0"], "--batch")):  # fmt: skip
+        with pytest.raises(SystemExit) as exit_:
+            oracle_analysis.main(argv)
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("python -m analysis.oracle: error: " + flag) and err.count("\n") == 1, err
 
 
 # -- bad input ------------------------------------------------------------------------------------------

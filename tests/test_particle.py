@@ -185,6 +185,51 @@ def test_resampling_inputs():
         assert torch.equal(fn(lw, torch.Generator().manual_seed(5)), fn(lw, torch.Generator().manual_seed(5)))
 
 
+def _inverse_cdf_reference(w: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """``idx_k = min{i : cdf_i > u_k}`` by brute force (every point against every cumulative weight), a point
+    at or past ``cdf_{N-1}`` given to the last particle of positive weight."""
+    cdf = w.cumsum(dim=1)
+    idx = (cdf[:, None, :] <= points[:, :, None]).sum(dim=2)
+    last_positive = torch.stack([row.nonzero().max() for row in w > 0])
+    return torch.minimum(idx, last_positive[:, None])
+
+
+def test_systematic_is_the_inverse_cdf_bit_for_bit():
+    """The count-based systematic resampler returns exactly the indices of the inverse CDF at the strata
+    points ``(k + u) / N``, on skewed weights, zero weights, weights with integral ``N w_i`` (points falling
+    on cumulative values) and a single particle carrying all the mass."""
+    g = torch.Generator().manual_seed(7)
+    cases = [torch.rand(5, 300, generator=g, dtype=torch.float64) ** 12]
+    ints = torch.randint(0, 3, (4, 64), generator=g).double()
+    ints[:, 0] += 1
+    cases.append(ints)  # N w_i = 64 * count / total: many points land on cumulative values
+    half = torch.rand(3, 101, generator=g, dtype=torch.float64)
+    half[:, 50:] = 0
+    cases.append(half)  # trailing zero weights
+    one = torch.zeros(2, 17, dtype=torch.float64)
+    one[0, 16], one[1, 0] = 1.0, 1.0
+    cases.append(one)
+    for raw in cases:
+        lw = torch.log(raw / raw.sum(dim=1, keepdim=True))
+        b, n = lw.shape
+        w = torch.softmax(lw, dim=1)
+        for seed in range(20):
+            idx = systematic_resample(lw, torch.Generator().manual_seed(seed))
+            u = torch.rand((b, 1), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+            points = (torch.arange(n, dtype=torch.float64) + u) / n
+            assert torch.equal(idx, _inverse_cdf_reference(w, points)), (raw.shape, seed)
+    # offsets at the ends of [0, 1) on equal weights put points on (or a rounding error away from) every
+    # cumulative value: ceil(N cdf - u) is off by one there and the exact comparisons must correct it
+    for n in (3, 5, 7, 10, 13, 100, 999, 1000):
+        w = torch.full((1, n), 1.0 / n, dtype=torch.float64)
+        for u in (0.0, 2.0**-53, 0.5, 1 - 2.0**-53):
+            points = (torch.arange(n, dtype=torch.float64) + u) / n
+            idx = systematic_resample(w.log(), offset=u)
+            assert torch.equal(idx, _inverse_cdf_reference(torch.softmax(w.log(), 1), points[None])), (n, u)
+    with pytest.raises(ValueError, match="offset"):
+        systematic_resample(torch.zeros(2, 4), offset=1.0)
+
+
 def test_effective_sample_size():
     assert effective_sample_size(torch.zeros(2, 10)).tolist() == pytest.approx([10.0, 10.0])
     lw = torch.log(torch.tensor([[0.5, 0.5, 0.0, 0.0]]))
@@ -218,6 +263,36 @@ def test_bilinear_interpolates_the_likelihood():
     assert out2[0, 1].item() == pytest.approx(-1e4 + math.log(0.5), abs=1e-2)
     assert out2[0, 2].item() == pytest.approx(-1e4 + math.log(0.75), abs=1e-2)
     assert not torch.isnan(out2).any()
+
+
+def test_bilinear_matches_brute_force():
+    """Against the definition evaluated particle by particle in float64: random positions over and beyond
+    the centre lattice, positions on centre lines and at centres, a non-square map with -inf cells."""
+    g = torch.Generator().manual_seed(4)
+    b, h, w, n = 3, 7, 11, 400
+    ll = torch.randn(b, h, w, generator=g) * 4
+    ll[torch.rand(b, h, w, generator=g) < 0.15] = -math.inf
+    pos = torch.rand(b, n, 2, generator=g) * torch.tensor([h + 1.0, w + 1.0]) - 1.0
+    pos[:, :40] = pos[:, :40].round()  # centres (and beyond-edge points clamped onto them)
+    pos[:, 40:80, 1] = pos[:, 40:80, 1].round()  # column centre lines
+    out = bilinear_log_likelihood(ll, pos)
+    lik = ll.double().exp()
+    want = torch.empty(b, n, dtype=torch.float64)
+    for i in range(b):
+        for k in range(n):
+            r = min(max(pos[i, k, 0].item(), 0.0), h - 1.0)
+            c = min(max(pos[i, k, 1].item(), 0.0), w - 1.0)
+            r0, c0 = math.floor(r), math.floor(c)
+            fr, fc = r - r0, c - c0
+            total = 0.0
+            for dr, wr in ((0, 1 - fr), (1, fr)):
+                for dc, wc in ((0, 1 - fc), (1, fc)):
+                    if wr * wc > 0:
+                        total += wr * wc * lik[i, r0 + dr, c0 + dc].item()
+            want[i, k] = math.log(total) if total > 0 else -math.inf
+    assert torch.equal(torch.isinf(out), torch.isinf(want))
+    fin = torch.isfinite(want)
+    assert torch.allclose(out[fin].double(), want[fin], atol=1e-4, rtol=1e-5)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -344,6 +419,46 @@ def test_predict_moves_one_pixel_and_stays_on_the_grid():
         ]
     )
     assert torch.allclose(pf.positions, want, atol=1e-6), (before, pf.positions)
+
+
+def test_predict_on_a_non_square_grid_follows_the_stay_rule():
+    """Particle by particle: a move is taken when the destination cell ``floor(x + d + 1/2)`` is on the
+    7 x 11 grid, else the particle stays; ``positions`` stays a ``(B, N, 2)`` tensor."""
+    g = torch.Generator().manual_seed(6)
+    h, w, b, n = 7, 11, 4, 300
+    pf = make(num_particles=n, motion_noise=0.0).reset(torch.zeros(b, h, w))
+    start = torch.rand(b, n, 2, generator=g) * torch.tensor([h - 1e-2, w - 1e-2]) - 0.5
+    start[:, :30] = torch.tensor([0.0, 0.0])
+    start[:, 30:60] = torch.tensor([h - 1.0, w - 1.0])
+    pf.set_particles(start)
+    action = torch.tensor([0, 1, 2, 3])
+    pf.predict(action)
+    assert pf.positions.shape == (b, n, 2)
+    for i in range(b):
+        d = DELTAS[action[i]].float()
+        for k in range(n):
+            moved = start[i, k] + d
+            cell = torch.floor(moved + 0.5)
+            on = 0 <= cell[0] < h and 0 <= cell[1] < w
+            assert torch.equal(pf.positions[i, k], moved if on else start[i, k]), (i, k)
+
+
+def test_update_validates_cheaply_but_still_names_the_problem():
+    pf = make().reset(torch.zeros(2, 5, 5))
+    inf = torch.zeros(2, 5, 5)
+    inf[0, 1, 3] = math.inf
+    with pytest.raises(ValueError, match=r"\+inf at \(filter, row, col\) = \(0, 1, 3\)"):
+        pf.update(inf, torch.tensor([0, 0]))
+    with pytest.raises(TypeError, match="floating"):
+        pf.update(torch.zeros(2, 5, 5, dtype=torch.long), torch.tensor([0, 0]))
+    with pytest.raises(ValueError, match="0..3"):
+        pf.update(torch.zeros(2, 5, 5), torch.tensor([0, 7]))
+    # a list or an int32 tensor of actions is accepted and acts as the long tensor would
+    a, b = make(3).reset(torch.zeros(2, 5, 5)), make(3).reset(torch.zeros(2, 5, 5))
+    ll = gaussian_map(torch.tensor([[1, 1], [3, 2]]), 5, 5, 1.0)
+    a.step(ll, [1, 2])
+    b.step(ll.double(), torch.tensor([1, 2], dtype=torch.int32))
+    assert torch.equal(a.positions, b.positions) and torch.equal(a.log_weights, b.log_weights)
 
 
 def test_transition_noise_and_jitter_statistics():

@@ -152,8 +152,8 @@ def test_demo_localises(tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
-    from tactile_bayes.demo import Args, run
+    from tactile_bayes.demo import Args, main
 
-    summary = run(Args(steps=32, seed=2, out=tmp_path / "demo.png"))
+    summary = main(Args(steps=32, seed=2, out=tmp_path / "demo.png"))
     assert (tmp_path / "demo.png").exists()
     assert summary["l1_error"] <= 1

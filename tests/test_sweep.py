@@ -120,3 +120,33 @@ def test_sweep_cli_dry_run_lists_jobs(tmp_path):
         "todo  eval-random-belief-navigation-random-uncluttered-tn0-on0",
         "todo  eval-random-belief-navigation-random-cluttered-tn0-on0",
     ]
+
+
+def test_the_documented_command_line_and_the_evaluation_argv_it_builds_parse(tmp_path):
+    import tyro
+
+    from analysis import evaluate
+
+    argv = (
+        "--agents ppo-gru --tasks localization --seeds 1 --scenes uncluttered cluttered mesh --total-timesteps 1000000 "
+        "--eval-every 50 --eval-episodes 64 --final-eval-episodes 500 --episodes 10000 --no-progress "
+        f"--results {tmp_path}"
+    ).split()  # REPRODUCTION.md's PPO-GRU run
+    args = tyro.cli(sweep.Args, args=argv)
+    assert args.budget == sweep.Budget(total_timesteps=1_000_000, eval_every=50, final_eval_episodes=500)
+    assert not args.progress and args.results == tmp_path
+    jobs = sweep.check_args(args)
+    assert [j.name for j in jobs] == ["train-ppo-gru-localization-s1"] + [
+        f"eval-ppo-gru-localization-s1-{s}-tn0-on0" for s in ("uncluttered", "cluttered", "mesh")
+    ]
+    job = sweep.Job("eval", "ppo-gru", "localization", 1, "mesh", 0.1, 0.0)
+    ev = tyro.cli(evaluate.Args, args=sweep.job_command(job, tmp_path, args.budget)[3:])  # after python -m x
+    assert (ev.agent, ev.task, ev.scene, ev.transition_noise, ev.episodes) == (
+        "ppo-gru",
+        "localization",
+        "mesh",
+        0.1,
+        10_000,
+    )
+    assert ev.seed == sweep.EVAL_SEED and not ev.progress and ev.json == str(sweep.eval_path(tmp_path, job))
+    assert ev.checkpoint == str(sweep.train_dir(tmp_path, "ppo-gru", "localization", 1) / "policy")

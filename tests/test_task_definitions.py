@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from envs import drawer
+from envs.tasks import drawer
 from tactile_bayes import Filter
 from tactile_bayes.actions import EAST, MOVE_DELTAS, NORTH, SOUTH, WEST
 

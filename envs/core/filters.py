@@ -11,17 +11,20 @@ one-pixel move, ``filter.step(reading (B, tau, 2) float32, commanded direction (
 * a callable ``factory(batch_size) -> Filter``.
 
 A registered entry is a factory ``(batch_size, transition_noise, env_info) -> Filter``, where
-``env_info`` is the environment's :meth:`~envs.tabletop.TabletopEnv.filter_env_info` (image size,
-tau, camera matrices, depth mapping, finger geometry). :data:`DEFAULT_PREFERENCE` lists the names the
-environments use by default, first registered wins: the shipped learned filter ("tabletop") once it
-exists, else an analytic contact model ("analytic"), else "uniform" — an exact motion model with a
-tactile model that carries no information, which is the interim default until one of the others is
-registered.
+``env_info`` is the environment's ``filter_env_info()`` (image size, tau, camera matrices, depth
+mapping, finger geometry; the drawer's says ``task="drawer"``). With ``filter=None`` an environment
+takes the first registered name of its task's preference that fits its settings: the shipped learned
+filter of the task ("tabletop", "drawer"), else "uniform" (an exact motion model with a tactile model
+that carries no information).
+
+:func:`step_beliefs` and :func:`reset_rows` are how the environments step and restart some rows of a
+batched filter while the other rows keep their beliefs.
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import warnings
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -38,7 +41,7 @@ FilterFactory = Callable[..., Filter]
 # 1.6 us with 1) and the spinning pool steals the cores from the MuJoCo rollout threads.
 FILTER_THREADS: int | None = 1
 _REGISTRY: dict[str, FilterFactory] = {}
-DEFAULT_PREFERENCE = ("tabletop", "analytic", "uniform")
+DEFAULT_PREFERENCE = ("tabletop", "uniform")
 
 
 def register_filter(name: str, factory: FilterFactory, *, overwrite: bool = False) -> None:
@@ -58,12 +61,12 @@ def available_filters() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def default_filter_name() -> str:
-    """The first of :data:`DEFAULT_PREFERENCE` that is registered."""
-    for name in DEFAULT_PREFERENCE:
+def default_filter_name(preference: tuple[str, ...] = DEFAULT_PREFERENCE) -> str:
+    """The first of ``preference`` (default: the tabletop tasks' :data:`DEFAULT_PREFERENCE`) that is registered."""
+    for name in preference:
         if name in _REGISTRY:
             return name
-    raise RuntimeError(f"no default filter registered (looked for {DEFAULT_PREFERENCE})")
+    raise RuntimeError(f"no default filter registered (looked for {preference})")
 
 
 def make_filter(name: str, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
@@ -82,22 +85,31 @@ class IncompatibleFilterError(ValueError):
     """A registered filter that cannot serve this environment's settings (e.g. another image size)."""
 
 
-def resolve_filter(spec, *, batch_size: int, transition_noise: float, env_info: dict[str, Any]) -> Filter:
+def resolve_filter(
+    spec,
+    *,
+    batch_size: int,
+    transition_noise: float,
+    env_info: dict[str, Any],
+    preference: tuple[str, ...] = DEFAULT_PREFERENCE,
+) -> Filter:
     """The ``filter=`` argument of an environment (None, a name, a Filter, or a factory) as a Filter.
 
-    With None, the first registered name of :data:`DEFAULT_PREFERENCE` that fits the environment's
+    With None, the first registered name of ``preference`` (the task's) that fits the environment's
     settings is used; one that does not (the shipped learned filter at another image size or tau) is
     skipped with a warning, so a non-default environment still runs, with a weaker default filter.
     """
     if spec is None:
-        for name in DEFAULT_PREFERENCE:
+        for name in preference:
             if name not in _REGISTRY:
                 continue
             try:
-                return make_filter(name, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
+                return make_filter(
+                    name, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info
+                )
             except IncompatibleFilterError as err:
                 warnings.warn(f"default filter skipped: {err}", stacklevel=3)
-        raise RuntimeError(f"no default filter fits this environment (looked for {DEFAULT_PREFERENCE})")
+        raise RuntimeError(f"no default filter fits this environment (looked for {preference})")
     if isinstance(spec, str):
         return make_filter(spec, batch_size=batch_size, transition_noise=transition_noise, env_info=env_info)
     if isinstance(spec, Filter):
@@ -166,33 +178,73 @@ def filter_threads() -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Restarting some rows of a batched filter
+# Stepping and restarting some rows of a batched filter
 
 
 _warned_inexact = False
 
 
-def reset_rows(filt: Filter, rows: list[int], images: torch.Tensor) -> None:
-    """Restart filters ``rows`` of a batched filter on ``images[rows]`` and leave the other rows as they were.
+def masks_rows(filt: Filter) -> bool:
+    """Whether ``filt.step_moves(..., active=mask)`` leaves the rows outside ``mask`` as they are
+    (:class:`~tactile_bayes.HistogramFilter`'s does; the base class's only accepts an all-True mask)."""
+    fn = getattr(type(filt), "step_moves", None)
+    if fn is None or fn is Filter.step_moves:
+        return False
+    try:
+        return "active" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
 
-    ``images`` is ``(B, H, W)`` for the whole batch (the continuing rows' images are unchanged). A
-    vector environment whose sub-environments end at different times needs this. In order of
-    preference:
 
-    1. the filter's own ``reset_rows(rows, images)`` if it has one (:class:`~tactile_bayes.HistogramFilter`
-       does: it re-encodes only the new rows and leaves the others bit for bit);
-    2. otherwise ``reset(images, prior=belief)`` with the continuing rows' current beliefs as the prior,
+def step_beliefs(
+    filt: Filter, observations: torch.Tensor, actions: torch.Tensor, active, masked: bool
+) -> None:
+    """Step the rows ``active`` (a ``(B,)`` bool numpy array) of a batched filter by ``M`` moves.
+
+    ``observations`` ``(B, M, ...)`` and ``actions`` ``(B, M)`` hold zeros in the other rows. The batch
+    keeps its size: computing only the active rows' sub-batch would not give the same bits (the
+    learned models' kernels differ at batch size 1, the U-Net's at every size). With ``masked`` (the
+    filter's ``step_moves`` takes ``active=``, see :func:`masks_rows`) the filter leaves the other rows'
+    beliefs as they are; otherwise it steps them too and only the environment's copy of their belief
+    (which it never refreshes from an inactive row) stays right, so the filter object's own rows of a
+    finished episode are not to be read.
+    """
+    if active.all():
+        filt.step_moves(observations, actions)
+    elif masked:
+        filt.step_moves(observations, actions, active=torch.from_numpy(active).to(actions.device))
+    else:
+        filt.step_moves(observations, actions)
+
+
+def reset_rows(
+    filt: Filter, rows: list[int], images: torch.Tensor, priors: torch.Tensor | None = None
+) -> None:
+    """Restart filters ``rows`` of a batched filter on ``images[rows]`` (and ``priors[rows]``, or uniform),
+    leaving the other rows as they were.
+
+    ``images`` (and ``priors``) are ``(B, H, W)`` for the whole batch (the continuing rows' images are
+    unchanged). A vector environment whose sub-environments end at different times needs this. In
+    order of preference:
+
+    1. the filter's own ``reset_rows(rows, images[, prior=priors])`` if it has one (taking a prior when
+       one is given); :class:`~tactile_bayes.HistogramFilter`'s re-encodes only the new rows and leaves
+       the others bit for bit;
+    2. otherwise ``reset(images, prior=...)`` with the continuing rows' current beliefs as their prior,
        which is exact only up to float rounding (a warning says so once).
     """
     global _warned_inexact
     rows = sorted(int(r) for r in rows)
     if not rows:
         return
-    if hasattr(filt, "reset_rows"):
-        filt.reset_rows(rows, images)
+    fn = getattr(filt, "reset_rows", None)
+    if fn is not None and (priors is None or "prior" in inspect.signature(fn).parameters):
+        if priors is None:
+            fn(rows, images)
+        else:
+            fn(rows, images, prior=priors)
         return
-    b = images.shape[0]
-    mask = torch.zeros(b, dtype=torch.bool, device=images.device)
+    mask = torch.zeros(images.shape[0], dtype=torch.bool, device=images.device)
     mask[rows] = True
     if not _warned_inexact:
         warnings.warn(
@@ -201,6 +253,6 @@ def reset_rows(filt: Filter, rows: list[int], images: torch.Tensor) -> None:
             stacklevel=2,
         )
         _warned_inexact = True
-    prior = filt.belief.clone()
-    prior[mask] = 1.0
-    filt.reset(images, prior=prior)
+    belief = filt.belief
+    fresh = torch.ones_like(belief) if priors is None else priors.to(belief.dtype)
+    filt.reset(images, prior=torch.where(mask[:, None, None], fresh, belief))

@@ -51,8 +51,8 @@ The world (metres; gravity along -z):
     inertia, for a GRASP.
 
 Physics: the tabletop's time step, integrator and contact model (frictionless fingertips,
-:data:`envs.sim.CONTACT_CONDIM`). So the grasp holds by geometry only: a pulled finger drags the
-drawer only if its hook is behind a part of the handle (see :data:`envs.drawer.GRASP_PHASES`).
+:data:`envs.sim.tabletop.CONTACT_CONDIM`). So the grasp holds by geometry only: a pulled finger drags the
+drawer only if its hook is behind a part of the handle (see :data:`envs.tasks.drawer.GRASP_PHASES`).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from . import sim
+from . import tabletop as sim
 
 # -- geometry of the view ---------------------------------------------------------------------------
 CAMERA_DISTANCE = sim.CAMERA_HEIGHT  # camera to the closed drawer face (the tabletop's 2 m)
@@ -156,7 +156,7 @@ class FrontCamera(sim.Camera):
 
         With depth ``d = y + height``: ``x = (col - c) d / f``, ``z = centre_z - (row - c) d / f``.
         """
-        px = sim._points(pixels, 2, "pixels")
+        px = sim.as_points(pixels, 2, "pixels")
         y = float(y)
         if not math.isfinite(y) or y <= -self.height:
             raise ValueError(
@@ -285,14 +285,14 @@ def sample_handle(rng: np.random.Generator, kind: str | None = None) -> Handle:
 def _box(body, name: str, centre, half, rgba) -> None:
     g = body.add_geom(name=name, type=_G.mjGEOM_BOX, size=list(half), pos=list(centre))
     g.rgba = rgba
-    sim._set_contact(g, sim._OBJ_BITS)
+    sim.set_contact(g, sim.OBJECT_BITS)
 
 
 def _cyl(body, name: str, p0, p1, radius: float, rgba) -> None:
     g = body.add_geom(name=name, type=_G.mjGEOM_CYLINDER, size=[radius, 0.0, 0.0])
     g.fromto = [*p0, *p1]
     g.rgba = rgba
-    sim._set_contact(g, sim._OBJ_BITS)
+    sim.set_contact(g, sim.OBJECT_BITS)
 
 
 _FILLER_BITS = (4, 0)
@@ -401,7 +401,7 @@ def _add_hand(spec: mujoco.MjSpec, start) -> None:
         pad = finger.add_geom(name=f"finger{i}_pad", type=_G.mjGEOM_CAPSULE, size=[CLAW_RADIUS, 0.0, 0.0])
         pad.fromto = [*(end - CLAW_HALF_WIDTH * HINGE_AXES[i]), *(end + CLAW_HALF_WIDTH * HINGE_AXES[i])]
         for g in (rod, tip, claw, pad):
-            sim._set_contact(g, sim._FINGER_BITS, priority=1)
+            sim.set_contact(g, sim.FINGER_BITS, priority=1)
             g.mass = 0.0
             g.rgba = [0.85, 0.85, 0.9, 1.0]
         act = spec.add_actuator(name=f"grip{i}", target=f"finger{i}_hinge")
@@ -451,17 +451,9 @@ def drawer_spec(handle: Handle, displacement, camera: FrontCamera, handle_origin
         name="wall", type=_G.mjGEOM_BOX, size=[4.0, 0.05, 4.0], pos=[0.0, 1.2, camera.centre_z]
     )
     wall.rgba = [0.8, 0.8, 0.75, 1.0]
-    sim._set_contact(wall, sim._OBJ_BITS)
+    sim.set_contact(wall, sim.OBJECT_BITS)
 
-    cam_body = world.add_body(name="camera_body", pos=camera.position.tolist())
-    cam_body.quat = camera.mujoco_quat
-    cam = cam_body.add_camera(name="depth_camera")
-    cam.fovy = camera.fovy_degrees
-    cam.resolution = [camera.image_size, camera.image_size]
-    sensor = spec.add_sensor(name="depth", type=mujoco.mjtSensor.mjSENS_RANGEFINDER)
-    sensor.objtype = mujoco.mjtObj.mjOBJ_CAMERA
-    sensor.objname = "depth_camera"
-    sensor.intprm = [1 << int(mujoco.mjtRayDataField.mjRAYDATA_DEPTH), 0, 0]
+    sim.add_depth_camera(spec, camera, camera.position.tolist(), camera.mujoco_quat)
 
     ox, oz = float(handle_origin[0] + displacement[0]), float(handle_origin[1] + displacement[1])
     cabinet = world.add_body(name="cabinet", pos=[ox, 0.0, oz])
@@ -505,22 +497,17 @@ class DrawerLayout:
 
     base: sim.Layout
     slide_qpos: int
-    slide_dof: int
     finger_geom_ids: np.ndarray  # rods, tips and claws
-    handle_geom_ids: np.ndarray
     nu: int
 
 
 def drawer_layout(model: mujoco.MjModel) -> DrawerLayout:
     j = model.joint("drawer_slide")
     fingers = [model.geom(f"finger{i}_{p}").id for i in range(2) for p in ("rod", "tip", "claw", "pad")]
-    handle = [g for g in range(model.ngeom) if model.geom(g).name.startswith("handle_")]
     return DrawerLayout(
         base=sim.layout(model),
         slide_qpos=int(j.qposadr[0]),
-        slide_dof=int(j.dofadr[0]),
         finger_geom_ids=np.array(sorted(fingers)),
-        handle_geom_ids=np.array(sorted(handle)),
         nu=int(model.nu),
     )
 
@@ -547,12 +534,5 @@ def fingers_touch(model: mujoco.MjModel, data: mujoco.MjData, lay: DrawerLayout)
     return bool(np.isin(data.contact.geom[: data.ncon], lay.finger_geom_ids).any())
 
 
-class Stepper(sim.Stepper):
-    """:class:`envs.sim.Stepper` with the grip actuators' controls: each step's control is
-    ``[ctrl (nu), mocap position (3)]`` (``mjSTATE_CTRL | mjSTATE_MOCAP_POS``, in that order)."""
-
-    CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS)
-
-    def run_controls(self, models, states: np.ndarray, controls: np.ndarray, signatures: list) -> np.ndarray:
-        """``states`` ``(B, nstate)``, ``controls`` ``(B, nstep, nu + 3)`` -> ``(B, nstep, nstate)``."""
-        return self.run(models, states, controls, signatures, control_spec=self.CONTROL_SPEC)
+# Each physics step's control while a drawer model runs: ``[ctrl (nu), mocap position (3)]``, in that order.
+CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS)

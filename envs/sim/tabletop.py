@@ -55,7 +55,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from .scene import TABLE_HALF_SIZE, VIEW_SIZE, MeshObject, Primitive, Scene
+from ..scene import TABLE_HALF_SIZE, VIEW_SIZE, MeshObject, Primitive, Scene
 
 # -- physics ----------------------------------------------------------------------------------------
 TIMESTEP = 0.004
@@ -108,8 +108,8 @@ _PRIMITIVE_GEOM = {
 }
 # contype/conaffinity: a contact needs (contype1 & conaffinity2) | (contype2 & conaffinity1). Objects and
 # the table are (1, 2) and fingers (2, 1): fingers touch objects, nothing else touches anything.
-_OBJ_BITS = (1, 2)
-_FINGER_BITS = (2, 1)
+OBJECT_BITS = (1, 2)
+FINGER_BITS = (2, 1)
 
 
 def substeps_per_move(tau: int) -> int:
@@ -185,7 +185,7 @@ class Camera:
     def world_to_pixel(self, points) -> np.ndarray:
         """``(N, 3)`` world points -> ``(N, 2)`` float ``(row, col)``: ``(u, v, w) = M_int M_ext [P_w; 1]``,
         ``col = u / w``, ``row = v / w``."""
-        p = _points(points, 3, "points")
+        p = as_points(points, 3, "points")
         hom = np.concatenate([p, np.ones((len(p), 1))], axis=1) @ self.projection_matrix.T
         if (hom[:, 2] <= 1e-9).any():
             raise ValueError(
@@ -199,7 +199,7 @@ class Camera:
         Inverse of :meth:`world_to_pixel` on that plane: with depth ``d = camera_height - height``,
         ``x = (col - c) d / f`` and ``y = -(row - c) d / f``.
         """
-        px = _points(pixels, 2, "pixels")
+        px = as_points(pixels, 2, "pixels")
         height = float(height)
         if not math.isfinite(height) or height >= self.height:
             raise ValueError(f"pixel_to_world: height must be finite and below the camera ({self.height} m)")
@@ -213,7 +213,7 @@ class Camera:
         return (self.height - height) / self.focal
 
 
-def _points(x, dim: int, name: str) -> np.ndarray:
+def as_points(x, dim: int, name: str) -> np.ndarray:
     try:
         a = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -231,7 +231,7 @@ def _points(x, dim: int, name: str) -> np.ndarray:
 # Model building
 
 
-def _set_contact(geom, bits, priority: int = 0) -> None:
+def set_contact(geom, bits, priority: int = 0) -> None:
     geom.contype, geom.conaffinity = bits
     geom.condim = CONTACT_CONDIM
     geom.priority = priority  # the fingers' contact parameters win over any object's
@@ -239,7 +239,22 @@ def _set_contact(geom, bits, priority: int = 0) -> None:
     geom.solimp = list(CONTACT_SOLIMP)
 
 
-def _base_spec(camera: Camera) -> mujoco.MjSpec:
+def add_depth_camera(spec: mujoco.MjSpec, camera: Camera, pos, quat=None) -> None:
+    """The depth camera's body at ``pos`` (orientation ``quat``, default: looking down), its camera and its
+    rangefinder, which casts one ray per pixel and returns the depth along the optical axis."""
+    body = spec.worldbody.add_body(name="camera_body", pos=list(pos))
+    if quat is not None:
+        body.quat = quat
+    cam = body.add_camera(name="depth_camera")
+    cam.fovy = camera.fovy_degrees
+    cam.resolution = [camera.image_size, camera.image_size]
+    sensor = spec.add_sensor(name="depth", type=mujoco.mjtSensor.mjSENS_RANGEFINDER)
+    sensor.objtype = mujoco.mjtObj.mjOBJ_CAMERA
+    sensor.objname = "depth_camera"
+    sensor.intprm = [1 << int(mujoco.mjtRayDataField.mjRAYDATA_DEPTH), 0, 0]
+
+
+def base_spec(camera: Camera) -> mujoco.MjSpec:
     """Table, camera + rangefinder, mocap target, hand and fingers; no objects."""
     spec = mujoco.MjSpec()
     spec.modelname = "tabletop"
@@ -253,16 +268,9 @@ def _base_spec(camera: Camera) -> mujoco.MjSpec:
     table = world.add_geom(name="table", type=_G.mjGEOM_BOX, size=[TABLE_HALF_SIZE, TABLE_HALF_SIZE, 0.02])
     table.pos = [0.0, 0.0, -0.02]
     table.rgba = [0.55, 0.45, 0.35, 1.0]
-    _set_contact(table, _OBJ_BITS)
+    set_contact(table, OBJECT_BITS)
 
-    cam_body = world.add_body(name="camera_body", pos=[0.0, 0.0, camera.height])
-    cam = cam_body.add_camera(name="depth_camera")
-    cam.fovy = camera.fovy_degrees
-    cam.resolution = [camera.image_size, camera.image_size]
-    sensor = spec.add_sensor(name="depth", type=mujoco.mjtSensor.mjSENS_RANGEFINDER)
-    sensor.objtype = mujoco.mjtObj.mjOBJ_CAMERA
-    sensor.objname = "depth_camera"
-    sensor.intprm = [1 << int(mujoco.mjtRayDataField.mjRAYDATA_DEPTH), 0, 0]
+    add_depth_camera(spec, camera, [0.0, 0.0, camera.height])
 
     world.add_body(name="hand_target", mocap=True, pos=[0.0, 0.0, HAND_HEIGHT])
     hand = world.add_body(name="hand", pos=[0.0, 0.0, HAND_HEIGHT], gravcomp=1.0)
@@ -296,7 +304,7 @@ def _base_spec(camera: Camera) -> mujoco.MjSpec:
         tip = finger.add_geom(name=f"finger{i}_tip", type=_G.mjGEOM_SPHERE, size=[TIP_RADIUS, 0.0, 0.0])
         tip.pos = [0.0, 0.0, -FINGER_LENGTH]
         for g in (rod, tip):
-            _set_contact(g, _FINGER_BITS, priority=1)
+            set_contact(g, FINGER_BITS, priority=1)
             g.mass = 0.0
             g.rgba = [0.85, 0.85, 0.9, 1.0]
     weld = spec.add_equality(name="hand_weld", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY)
@@ -320,11 +328,11 @@ def _add_primitive(spec: mujoco.MjSpec, k: int, obj: Primitive) -> None:
     if obj.type == "capsule":  # lying along the body's x axis
         g.quat = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]
     g.rgba = list(obj.rgba) if obj.rgba is not None else [0.3, 0.55, 0.75, 1.0]
-    _set_contact(g, _OBJ_BITS)
+    set_contact(g, OBJECT_BITS)
 
 
 def _add_mesh_body(spec: mujoco.MjSpec, k: int, asset, scale: float, pos, yaw: float, name: str):
-    from . import meshes
+    from .. import meshes
 
     body = spec.worldbody.add_body(name=name, pos=list(pos))
     body.quat = yaw_quat(yaw).tolist()
@@ -332,7 +340,7 @@ def _add_mesh_body(spec: mujoco.MjSpec, k: int, asset, scale: float, pos, yaw: f
         spec, body, asset, scale=scale, prefix=f"{name}_", rgba=(0.75, 0.55, 0.35, 1.0)
     )
     for g in geoms:
-        _set_contact(g, _OBJ_BITS)
+        set_contact(g, OBJECT_BITS)
     return body
 
 
@@ -340,12 +348,12 @@ _BASE_SPECS: dict[tuple, mujoco.MjSpec] = {}
 
 
 def _base_spec_copy(camera: Camera) -> mujoco.MjSpec:
-    """A fresh copy of :func:`_base_spec`, built once per camera: copying a spec is much cheaper than
+    """A fresh copy of :func:`base_spec`, built once per camera: copying a spec is much cheaper than
     building it at every episode, and the copy compiles to the same model byte for byte."""
     key = (camera.image_size, camera.height, camera.view_size)
     spec = _BASE_SPECS.get(key)
     if spec is None:
-        spec = _BASE_SPECS[key] = _base_spec(camera)
+        spec = _BASE_SPECS[key] = base_spec(camera)
     return spec.copy()
 
 
@@ -371,9 +379,9 @@ def compile_spec(spec: mujoco.MjSpec) -> mujoco.MjModel:
 @functools.lru_cache(maxsize=4)
 def _mesh_library_model(image_size: int) -> tuple[mujoco.MjModel, tuple[str, ...]]:
     """All 20 shipped meshes in one model, each a static body parked out of sight (compiled once)."""
-    from . import meshes
+    from .. import meshes
 
-    spec = _base_spec(Camera(image_size))
+    spec = base_spec(Camera(image_size))
     for k, name in enumerate(meshes.MESH_NAMES):
         _add_mesh_body(spec, k, meshes.load_mesh(name), 1.0, _parking_spot(k), 0.0, f"mesh_{name}")
     return compile_spec(spec), tuple(meshes.MESH_NAMES)
@@ -396,7 +404,7 @@ def place_library_meshes(model: mujoco.MjModel, scene: Scene) -> None:
     Static bodies are placed by ``body_pos`` / ``body_quat``, which ``mj_kinematics`` reads every step;
     their geoms' bounding boxes and BVHs are in the body frame, so nothing else needs updating.
     """
-    from . import meshes
+    from .. import meshes
 
     used = set()
     for obj in scene.objects:
@@ -430,16 +438,11 @@ class Layout:
     hand_qpos: int  # first qpos index of the hand's free joint (x, y, z, qw, qx, qy, qz)
     finger_qpos: tuple[int, int]
     finger_dof: tuple[int, int]
-    finger_geoms: frozenset[int]
     finger_geom_ids: np.ndarray
     object_bodies: tuple[int, ...]
     sensor_adr: int
     sensor_dim: int
     mocap_id: int
-
-    @property
-    def state_time(self) -> int:
-        return 0
 
     def state_qpos(self, i: int) -> int:
         return 1 + i
@@ -461,7 +464,6 @@ def layout(model: mujoco.MjModel) -> Layout:
         hand_qpos=int(j_free.qposadr[0]),
         finger_qpos=(int(j[0].qposadr[0]), int(j[1].qposadr[0])),
         finger_dof=(int(j[0].dofadr[0]), int(j[1].dofadr[0])),
-        finger_geoms=frozenset(fingers),
         finger_geom_ids=np.array(sorted(fingers)),
         object_bodies=objects,
         sensor_adr=int(s.adr[0]),

@@ -1,0 +1,74 @@
+"""Same seeds and actions give the same episodes as before the ``envs`` redesign, bit for bit.
+
+``tests/data/recorded_episodes.npz`` was recorded by ``tests/data/record_episodes.py`` from the code
+before the redesign (issue 8); here the same script replays its seeds and actions on the current code
+and every array (observations, rewards, terminated, truncated, info fields, depth and belief digests
+and full beliefs) must be equal, dtype and all.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).parent / "data"
+FIXTURE = DATA / "recorded_episodes.npz"
+
+
+def _recorder():
+    spec = importlib.util.spec_from_file_location("record_episodes", DATA / "record_episodes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+REC = _recorder()
+RUNS = [("single", e, f) for e in REC.ENV_IDS for f in (None, "uniform")]
+RUNS += [("vector", e, m) for e in REC.ENV_IDS for m in REC.MODES]
+RUNS += [("vector_uniform", e, "next_step") for e in REC.ENV_IDS]
+RUNS += [("walks", s, None) for s in REC.WALK_SCENES]
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    with np.load(FIXTURE) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _replay(kind: str, a, b) -> dict[str, np.ndarray]:
+    if kind == "single":
+        return REC.single_run(a, b)
+    if kind == "vector":
+        return REC.vector_run(a, b)
+    if kind == "vector_uniform":
+        return REC.vector_run(a, b, "uniform")
+    return REC.walk_run(a)
+
+
+@pytest.mark.parametrize(("kind", "a", "b"), RUNS, ids=[f"{k}-{a}-{b}" for k, a, b in RUNS])
+def test_replay_matches_recording(recorded, kind, a, b):
+    now = _replay(kind, a, b)
+    prefix = next(iter(now)).split("|")[0]
+    old = {k: v for k, v in recorded.items() if k.split("|")[0] == prefix}
+    assert old, f"no recording for {prefix}"
+    assert sorted(now) == sorted(old), (
+        f"{prefix}: fields differ; missing {sorted(set(old) - set(now))}, new {sorted(set(now) - set(old))}"
+    )
+    for k in sorted(old):
+        assert now[k].dtype == old[k].dtype, f"{k}: dtype {now[k].dtype}, recorded {old[k].dtype}"
+        assert np.array_equal(now[k], old[k]), f"{k}: differs from the recording"
+
+
+def test_recording_covers_every_ending(recorded):
+    """The recording is worth checking against: it has early ends, truncations, GRASPs and autoresets."""
+
+    def total(suffix):
+        return sum(int(v.sum()) for k, v in recorded.items() if k.endswith(suffix))
+
+    assert total("|terminated") >= 10 and total("|truncated") >= 10
+    assert total("|info/grasped") >= 5 and total("|reward") >= 2
+    assert any("final_obs" in k for k in recorded)
+    assert any(k.endswith("|mask") for k in recorded)  # DISABLED rows restarted by reset_mask
