@@ -13,9 +13,9 @@ import platform
 import time
 
 import torch
-import tyro
 
 import tactile_bayes as tb
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.observation import GivenLikelihood
 
 
@@ -95,10 +95,11 @@ def main(args: Args) -> list[dict]:
     }
     print(json.dumps(meta))
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"meta": meta, "rows": rows}, fh, indent=2)
+        atomic_write(args.json, json.dumps({"meta": meta, "rows": rows}, indent=2).encode())
     return rows
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    from tactile_bayes import cli
+
+    cli.run(main, Args, prog="python benchmarks/bench_filters.py")

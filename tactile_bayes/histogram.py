@@ -107,7 +107,10 @@ class HistogramFilter(Filter):
         )
         encode = getattr(self.observation_model, "encode_image", None)
         if callable(encode):
-            self.image_encoding = _scatter_rows(self.image_encoding, encode(image[idx]), idx)
+            # Without a graph to keep, the new rows are written into the encoding the filter owns: a copy
+            # of a (B, d, H*W) encoding per reset cost more than a vector env's belief update (BENCHMARKS.md).
+            in_place = not torch.is_grad_enabled()
+            self.image_encoding = _scatter_rows(self.image_encoding, encode(image[idx]), idx, in_place)
         else:
             self.image_encoding = image
         self.image = image
@@ -172,15 +175,17 @@ class HistogramFilter(Filter):
         else:
             logliks = [self._likelihood(observations[:, k], acts[:, k]) for k in range(m)]
         start = self._log_belief
-        if mask is not None:
-            # an inactive row's reading is no evidence: a flat likelihood there cannot fail a check
-            if isinstance(logliks, list):
-                logliks = [torch.where(mask[:, None, None], ll, 0.0) for ll in logliks]
-            else:
-                logliks = torch.where(mask[:, None, None, None], logliks, 0.0)
         try:
-            if logliks[0].dtype == start.dtype and self._fast_moves(start, logliks, acts):
+            # Every op of the fast path is row by row, so the inactive rows' likelihoods are left as they
+            # are there (their results are dropped below) and only the active rows' normalisers are tested.
+            if logliks[0].dtype == start.dtype and self._fast_moves(start, logliks, acts, mask):
                 return self
+            if mask is not None:
+                # an inactive row's reading is no evidence: a flat likelihood there cannot fail a check
+                if isinstance(logliks, list):
+                    logliks = [torch.where(mask[:, None, None], ll, 0.0) for ll in logliks]
+                else:
+                    logliks = torch.where(mask[:, None, None, None], logliks, 0.0)
             # a non-finite normaliser somewhere (or a dtype to convert): replay move by move with every
             # check, which raises or resets exactly as M calls of step() do
             lb = start
@@ -209,9 +214,10 @@ class HistogramFilter(Filter):
             raise ValueError(f"active: expected shape (B,) = ({self.batch_size},), got {tuple(a.shape)}")
         return None if bool(a.all()) else a
 
-    def _fast_moves(self, start: torch.Tensor, logliks, acts: torch.Tensor) -> bool:
+    def _fast_moves(self, start: torch.Tensor, logliks, acts: torch.Tensor, rows=None) -> bool:
         """The ``M`` moves with one finiteness test for all of them at the end: True (and the belief
-        updated) when every normaliser was finite, else False with the belief left at ``start``."""
+        updated) when every normaliser of the filters ``rows`` (a ``(B,)`` bool mask; None: all) was
+        finite, else False with the belief left at ``start``."""
         b, h, w = start.shape
         m = acts.shape[1]
         maps = None
@@ -229,7 +235,8 @@ class HistogramFilter(Filter):
             log_z = shifted.clamp(min=EXP_FLOOR).exp().sum(dim=1, keepdim=True).log()
             norms.append(log_z + peak)
             lb = (shifted - log_z).view(b, h, w)
-        if not math.isfinite(float(torch.cat(norms).detach().sum())):
+        norm = torch.cat(norms, dim=1).detach()  # (B, M)
+        if not math.isfinite(float((norm if rows is None else norm[rows]).sum())):
             return False
         self._log_belief = lb
         self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=start.device)
@@ -379,18 +386,22 @@ class HistogramFilter(Filter):
         )
 
 
-def _scatter_rows(old, new, idx: torch.Tensor):
-    """``old`` with its batch rows ``idx`` replaced by ``new``, through tensors, (named) tuples, lists, dicts."""
+def _scatter_rows(old, new, idx: torch.Tensor, in_place: bool = False):
+    """``old`` with its batch rows ``idx`` replaced by ``new``, through tensors, (named) tuples, lists, dicts.
+
+    ``in_place``: write into ``old``'s tensors (those that need no gradient) instead of copies of them."""
     if isinstance(old, torch.Tensor):
+        if in_place and old.is_contiguous() and not old.requires_grad and not new.requires_grad:
+            return old.index_copy_(0, idx, new.to(old.dtype))
         out = old.clone()
         out[idx] = new.to(out.dtype)
         return out
     if isinstance(old, tuple) and hasattr(old, "_fields"):
-        return type(old)(*(_scatter_rows(o, n, idx) for o, n in zip(old, new, strict=True)))
+        return type(old)(*(_scatter_rows(o, n, idx, in_place) for o, n in zip(old, new, strict=True)))
     if isinstance(old, tuple | list):
-        return type(old)(_scatter_rows(o, n, idx) for o, n in zip(old, new, strict=True))
+        return type(old)(_scatter_rows(o, n, idx, in_place) for o, n in zip(old, new, strict=True))
     if isinstance(old, dict):
-        return {k: _scatter_rows(old[k], new[k], idx) for k in old}
+        return {k: _scatter_rows(old[k], new[k], idx, in_place) for k in old}
     if old == new:  # shared, non-batched parts (e.g. a grid shape)
         return old
     raise TypeError(

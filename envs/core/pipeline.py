@@ -484,7 +484,6 @@ class Core:
         terminated = np.zeros(b, bool)
         truncated = np.zeros(b, bool)
         infos: list[dict] = [{} for _ in range(b)]
-        n = self.image_size
         for i in active:
             row = self.rows[i]
             row.steps += 1
@@ -493,12 +492,11 @@ class Core:
                 truncated[i] = True
                 info["sim_error"] = errors[i]
             elif i in paths:
-                p, mv = paths[i]
-                inside = ((p >= 0) & (p < n)).all(axis=1)
+                p, mv, inside = paths[i]
                 row.tactile = tactile[i]
                 row.pixel = p[-1].copy()
                 row.left = not inside.all()
-                row.trail.extend(q.copy() for q in p[1:])
+                row.trail.extend(p[1:].copy())
                 if row.record is not None and row.record["open"]:
                     self._append_record(row, p, mv, commanded[i], tactile[i], inside)
                 if row.left:
@@ -542,6 +540,8 @@ class Core:
         path = np.empty((n_act, MOVES_PER_ACTION + 1, 2), np.int64)
         path[:, 0] = start
         path[:, 1:] = start[:, None] + np.cumsum(DELTAS[moved], axis=1)
+        n = self.image_size
+        inside = ((path >= 0) & (path < n)).all(axis=2)  # (n_act, M + 1): each path point on the image
         cmd, target = move_targets(task.plane(path), self.substeps)
         cmd, target = cmd.reshape(n_act, -1, 2), target.reshape(n_act, -1, 2)
         states0 = np.stack([rows[i].state for i in movers])
@@ -570,7 +570,7 @@ class Core:
             track[i] = err_px[j]
             rows[i].state = out[j, -1].copy()
             task.after_move(rows[i])
-            paths[i] = (path[j], moved[j])
+            paths[i] = (path[j], moved[j], inside[j])
 
     def _append_record(self, row: Row, path, moved, commanded, tactile, inside) -> None:
         rec = row.record

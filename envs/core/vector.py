@@ -103,6 +103,12 @@ class TaskVectorEnv(CoreAccess, VectorEnv):
         return out
 
     def _infos(self, per_row: list[dict]) -> dict:
+        """gymnasium's batched infos (``_add_info`` row by row), built key by key where the values are plain
+        scalars or arrays (:func:`stack_infos`): the row-by-row merge's dict rebuilding was one of the
+        larger Python costs of a step."""
+        fast = stack_infos(per_row)
+        if fast is not None:
+            return fast
         infos: dict = {}
         for i, info in enumerate(per_row):
             infos = self._add_info(infos, info, i)
@@ -178,6 +184,44 @@ class TaskVectorEnv(CoreAccess, VectorEnv):
     def oracle_actions(self, i: int) -> list[int]:
         """The task's scripted reference actions for sub-environment ``i`` (the drawer's; uses the truth)."""
         return self._core.task.oracle_actions(self._core.rows[int(i)])
+
+
+_SCALARS = (bool, int, float)
+
+
+def stack_infos(per_row: list[dict]) -> dict | None:
+    """What ``VectorEnv._add_info`` row by row over ``per_row`` returns, or None where that is not this
+    simple case: every value a Python bool/int/float or a numpy array, of one type (arrays: one dtype
+    and shape) per key. As there, keys come in the order they first appear, each key's array is typed by
+    its first row, rows without the key hold zeros and ``_key`` says which rows have it."""
+    n = len(per_row)
+    firsts: dict = {}
+    for info in per_row:
+        for key, value in info.items():
+            if key not in firsts:
+                firsts[key] = value
+    out: dict = {}
+    for key, first in firsts.items():
+        kind = type(first)
+        if kind in _SCALARS:
+            array = np.zeros(n, dtype=kind)
+        elif kind is np.ndarray:
+            array = np.zeros((n, *first.shape), dtype=first.dtype)
+        else:
+            return None
+        mask = np.zeros(n, dtype=np.bool_)
+        for i, info in enumerate(per_row):
+            if key in info:
+                v = info[key]
+                if type(v) is not kind or (
+                    kind is np.ndarray and (v.dtype != first.dtype or v.shape != first.shape)
+                ):
+                    return None
+                array[i] = v
+                mask[i] = True
+        out[key] = array
+        out[f"_{key}"] = mask
+    return out
 
 
 def make_vec(env_id: str, num_envs: int, **kwargs) -> TaskVectorEnv:
