@@ -20,7 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import torch
 
-from .checks import check_action, check_image, check_log_likelihood
+from .checks import as_tensor, check_action, check_image, check_log_likelihood
 
 
 @runtime_checkable
@@ -59,6 +59,11 @@ class Filter(abc.ABC):
     image_encoding: Any = None
     _given_loglik: torch.Tensor | None = None
     _likelihood_scale: float = 1.0
+    #: True where ``step_moves(..., active=mask)`` leaves the rows outside ``mask`` exactly as they were
+    #: (state and random stream of the other rows as in the unmasked step); the environments read it.
+    supports_active: bool = False
+    # the rows a masked step_moves is stepping ((B,) bool), None outside one
+    _row_mask: torch.Tensor | None = None
 
     # -- to implement ---------------------------------------------------------------------------
     @abc.abstractmethod
@@ -112,19 +117,42 @@ class Filter(abc.ABC):
         ``batch_moves = False``; each move's map then goes through the filter's own :meth:`update`,
         validated as a model's output is.
 
-        ``active`` ``(B,)`` bool asks to leave the rows where it is False untouched; a filter that cannot
-        mask rows (this default) accepts only None or all True and raises ``TypeError`` otherwise."""
+        ``active`` ``(B,)`` bool asks to leave the rows where it is False exactly as they are, whatever
+        their observations and actions hold. A filter with :attr:`supports_active` does so: the whole
+        batch is computed as the unmasked step computes it with zero readings and move 0 in those rows
+        (so the other rows' results, random draws included, are the same to the bit), nothing there
+        can raise (a map with NaN or +inf is made flat, a degenerate one is not an error), and their
+        state is then restored or was never touched. One without it (this default) accepts only None
+        or all True and raises ``TypeError`` otherwise."""
         self._require_reset()
-        if active is not None and not bool(torch.as_tensor(active).all()):
+        mask = self._check_active(active)
+        if mask is not None and not self.supports_active:
             raise TypeError(
                 f"{type(self).__name__}.step_moves: cannot leave some rows untouched (active has False "
-                "entries); step the active rows' sub-batch, or use a HistogramFilter"
+                "entries); step the active rows' sub-batch, or use a filter with supports_active"
             )
         if not isinstance(actions, torch.Tensor) or actions.dim() != 2 or actions.shape[0] != self.batch_size:
             raise ValueError(
                 f"actions: expected a (B, M) integer tensor with B={self.batch_size}, one move per column, got "
                 f"{tuple(actions.shape) if isinstance(actions, torch.Tensor) else type(actions).__name__}"
             )
+        if mask is None:
+            return self._run_moves(observations, actions)
+        rows = mask.to(actions.device)[:, None]
+        actions = torch.where(rows, actions, torch.zeros_like(actions))
+        if isinstance(observations, torch.Tensor):
+            # a finished row's reading may be anything (NaN included): the model sees a zero one instead
+            keep = mask.to(observations.device).view(-1, *([1] * (observations.dim() - 1)))
+            observations = torch.where(keep, observations, torch.zeros_like(observations))
+        snapshot = self._snapshot_rows()
+        self._row_mask = mask
+        try:
+            return self._run_moves(observations, actions)
+        finally:
+            self._row_mask = None
+            self._restore_rows(snapshot, mask)
+
+    def _run_moves(self, observations: Any, actions: torch.Tensor) -> Filter:
         m = actions.shape[1]
         batched = getattr(self.observation_model, "log_likelihood", None)
         logliks = None
@@ -139,6 +167,39 @@ class Filter(abc.ABC):
         finally:
             self._given_loglik = None
         return self
+
+    def _check_active(self, active) -> torch.Tensor | None:
+        """``active`` as a ``(B,)`` bool tensor on the filter's device, or None when every row is active."""
+        if active is None:
+            return None
+        a = as_tensor(active, "active", device=self.image.device)
+        if a.dtype != torch.bool:
+            raise TypeError(f"active: expected a bool tensor of shape (B,), got dtype {a.dtype}")
+        if tuple(a.shape) != (self.batch_size,):
+            raise ValueError(f"active: expected shape (B,) = ({self.batch_size},), got {tuple(a.shape)}")
+        return None if bool(a.all()) else a
+
+    def _snapshot_rows(self) -> Any:
+        """What :meth:`_restore_rows` needs to put the inactive rows back (a filter with supports_active)."""
+        return None
+
+    def _restore_rows(self, snapshot: Any, mask: torch.Tensor) -> None:
+        """Give the rows where ``mask`` is False their state of ``snapshot`` back."""
+        return None
+
+    def _mask_log_likelihood(self, loglik):
+        """During a masked :meth:`step_moves`, an inactive row's map (the model's answer to a zero reading,
+        what the whole-batch step has always computed there) is kept where it is a valid map, so the
+        computation is the unmasked one to the bit; one holding NaN or +inf is made flat (0 everywhere)
+        so that nothing in an inactive row can fail a check."""
+        mask = self._row_mask
+        if mask is None or not isinstance(loglik, torch.Tensor) or loglik.dim() < 1:
+            return loglik
+        if loglik.shape[0] != mask.shape[0] or not loglik.is_floating_point():
+            return loglik  # the check that follows names what is wrong
+        valid = (loglik < math.inf).flatten(1).all(dim=1)  # NaN < inf is False too
+        keep = (mask.to(loglik.device) | valid).view(-1, *([1] * (loglik.dim() - 1)))
+        return torch.where(keep, loglik, torch.zeros_like(loglik))
 
     @property
     def batch_size(self) -> int:
@@ -191,7 +252,7 @@ class Filter(abc.ABC):
         loglik = (
             given if given is not None else self.observation_model(observation, action, self.image_encoding)
         )
-        loglik = check_log_likelihood(loglik, (self.batch_size, *self.grid_shape))
+        loglik = check_log_likelihood(self._mask_log_likelihood(loglik), (self.batch_size, *self.grid_shape))
         beta = self.likelihood_scale
         return loglik if beta == 1.0 else beta * loglik
 

@@ -316,6 +316,8 @@ class _GaussianFilter(Filter):
     def _update_one(self, f, z: np.ndarray, r: np.ndarray) -> None:
         f.update(z, R=r)
 
+    supports_active = True
+
     # -- the interface ----------------------------------------------------------------------------------
     def reset(self, image, prior=None):
         """``x_0, P_0``: the mean and covariance of the prior over pixel centres (uniform: the grid centre
@@ -342,8 +344,10 @@ class _GaussianFilter(Filter):
     def predict(self, action):
         """``x <- E[f(x)]``, ``P <- Cov + Q + Cov[d]`` per filter (linear for the KF, sigma points for the UKF)."""
         action = self._check_action(action)
-        for f, a in zip(self._filters, action.tolist(), strict=True):
-            self._predict_one(f, a)
+        rows = None if self._row_mask is None else self._row_mask.tolist()
+        for i, (f, a) in enumerate(zip(self._filters, action.tolist(), strict=True)):
+            if rows is None or rows[i]:
+                self._predict_one(f, a)
         self._cache = None
         return self
 
@@ -353,9 +357,15 @@ class _GaussianFilter(Filter):
         flat = loglik.double().flatten(1)
         log_z = torch.logsumexp(flat, dim=1)
         bad = ~torch.isfinite(log_z)
+        rows = None if self._row_mask is None else self._row_mask.to(bad.device)
+        if rows is not None:
+            bad = bad & rows  # an inactive row's map is measured below (only its update is skipped)
         if bad.any() and self.on_degenerate == "raise":
             raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
-        good = (~bad).nonzero().flatten()
+        # The measurement is computed for the same rows as in the unmasked step, inactive ones included:
+        # its batched products round differently with another number of rows. An inactive row's filterpy
+        # object is then left as it is.
+        good = (torch.isfinite(log_z) if rows is not None else ~bad).nonzero().flatten()
         if good.numel():
             all_good = good.numel() == flat.shape[0]
             z, r = _measurement(
@@ -367,8 +377,10 @@ class _GaussianFilter(Filter):
                 self.max_measurement_variance,
             )
             z, r = z.cpu().numpy(), r.cpu().numpy()
+            stepped = None if rows is None else rows.tolist()
             for k, i in enumerate(good.tolist()):
-                self._update_one(self._filters[i], z[k], r[k])
+                if stepped is None or stepped[i]:
+                    self._update_one(self._filters[i], z[k], r[k])
         for i in bad.nonzero().flatten().tolist():
             self._filters[i] = self._make(self._prior[0][i].copy(), self._prior[1][i].copy())
         self.last_degenerate = bad

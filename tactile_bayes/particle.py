@@ -437,6 +437,8 @@ class ParticleFilter(Filter):
         self._log_prior: torch.Tensor | None = None
         self._cache: torch.Tensor | None = None
 
+    supports_active = True
+
     # -- the interface ----------------------------------------------------------------------------------
     def reset(self, image, prior=None) -> ParticleFilter:
         """Draw ``N`` particles per filter from the prior: uniform over the grid, or from ``prior`` ``(B,H,W)``
@@ -534,6 +536,8 @@ class ParticleFilter(Filter):
             given if given is not None else self.observation_model(observation, action, self.image_encoding)
         )
         shape = (self.image.shape[0], *self.image.shape[1:])
+        if self._row_mask is not None:
+            loglik = self._mask_log_likelihood(loglik)
         if not (
             isinstance(loglik, torch.Tensor)
             and loglik.is_floating_point()
@@ -559,9 +563,13 @@ class ParticleFilter(Filter):
         any_bad = not bool(log_z.amin() > -math.inf)
         bad = torch.isneginf(log_z) if any_bad else None
         if any_bad and self.on_degenerate == "raise":
-            raise DegenerateLikelihoodError(bad.nonzero().flatten().tolist())
+            # an inactive row of a masked step_moves is no error: it is reset here (drawing what a reset
+            # draws, so the stream is the unmasked one) and then restored
+            raising = bad if self._row_mask is None else bad & self._row_mask
+            if bool(raising.any()):
+                raise DegenerateLikelihoodError(raising.nonzero().flatten().tolist())
         log_w = log_w - (torch.where(bad, torch.zeros_like(log_z), log_z) if any_bad else log_z)[:, None]
-        if any_bad:  # on_degenerate == "reset"
+        if any_bad:  # on_degenerate == "reset", or only inactive rows are degenerate
             rows = bad.nonzero().flatten()
             planar = planar.clone()
             planar[rows] = self._sample_prior(rows).transpose(1, 2)
@@ -592,6 +600,21 @@ class ParticleFilter(Filter):
         self.log_weights = log_w
         self._cache = None
         return self
+
+    def _snapshot_rows(self):
+        return (self.positions, self.log_weights, self.num_resamples)
+
+    def _restore_rows(self, snapshot, mask: torch.Tensor) -> None:
+        """The inactive rows' particles, weights and resampling count as they were, on the ``(B, 2, N)``
+        layout the filter keeps (``positions`` stays its transpose); their ``last_degenerate`` False."""
+        positions, log_weights, num_resamples = snapshot
+        m = mask.to(self.log_weights.device)
+        planar = torch.where(m[:, None, None], self.positions.transpose(1, 2), positions.transpose(1, 2))
+        self.positions = planar.contiguous().transpose(1, 2)
+        self.log_weights = torch.where(m[:, None], self.log_weights, log_weights)
+        self.num_resamples = torch.where(m, self.num_resamples, num_resamples)
+        self.last_degenerate = self.last_degenerate & m
+        self._cache = None
 
     @property
     def log_belief(self) -> torch.Tensor:

@@ -401,8 +401,11 @@ def test_step_moves_active_is_validated(active, error, match):
 def test_a_filter_that_cannot_mask_rows_says_so():
     from tactile_bayes import KalmanFilter
 
+    class NoMask(KalmanFilter):  # a user filter that does not declare masking support
+        supports_active = False
+
     lik, acts, prior, image = _masked_setup()
-    f = KalmanFilter(GivenLikelihood()).reset(image.float(), prior.float())
+    f = NoMask(GivenLikelihood()).reset(image.float(), prior.float())
     with pytest.raises(TypeError, match="cannot leave some rows untouched"):
         f.step_moves(lik.float(), acts, active=torch.tensor([True, False, True, True]))
 

@@ -185,15 +185,16 @@ _warned_inexact = False
 
 
 def masks_rows(filt: Filter) -> bool:
-    """Whether ``filt.step_moves(..., active=mask)`` leaves the rows outside ``mask`` as they are
-    (:class:`~tactile_bayes.HistogramFilter`'s does; the base class's only accepts an all-True mask)."""
-    fn = getattr(type(filt), "step_moves", None)
-    if fn is None or fn is Filter.step_moves:
-        return False
-    try:
-        return "active" in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
+    """Whether ``filt.step_moves(..., active=mask)`` leaves the rows outside ``mask`` exactly as they are.
+
+    Read from the filter's declaration, not its signature: a :class:`~tactile_bayes.Filter` with
+    ``supports_active = True`` (:class:`~tactile_bayes.ParticleFilter`, :class:`~tactile_bayes.KalmanFilter`,
+    :class:`~tactile_bayes.UnscentedKalmanFilter`) or a :class:`~tactile_bayes.HistogramFilter`. A user's
+    filter that masks rows says so by setting that attribute (a subclass that replaces the histogram
+    filter's ``step_moves`` does too)."""
+    if getattr(filt, "supports_active", False) is True:
+        return True
+    return getattr(type(filt), "step_moves", None) is HistogramFilter.step_moves
 
 
 def step_beliefs(
@@ -203,11 +204,12 @@ def step_beliefs(
 
     ``observations`` ``(B, M, ...)`` and ``actions`` ``(B, M)`` hold zeros in the other rows. The batch
     keeps its size: computing only the active rows' sub-batch would not give the same bits (the
-    learned models' kernels differ at batch size 1, the U-Net's at every size). With ``masked`` (the
-    filter's ``step_moves`` takes ``active=``, see :func:`masks_rows`) the filter leaves the other rows'
-    beliefs as they are; otherwise it steps them too and only the environment's copy of their belief
-    (which it never refreshes from an inactive row) stays right, so the filter object's own rows of a
-    finished episode are not to be read.
+    learned models' kernels differ at batch size 1, the U-Net's at every size). With ``masked`` (see
+    :func:`masks_rows`: every filter of the library) the filter's own ``step_moves(..., active=)`` leaves
+    the other rows exactly as they are and ignores what they hold. Only a user's filter without masking
+    support takes the fallback: the whole batch is stepped, the other rows on their zero readings, and
+    only the environment's copy of their belief (which it never refreshes from an inactive row) stays
+    right, so that filter object's own rows of a finished episode are not to be read.
     """
     if active.all():
         filt.step_moves(observations, actions)
