@@ -203,17 +203,6 @@ class HistogramFilter(Filter):
                 self._log_belief = torch.where(mask[:, None, None], self._log_belief, start)
                 self.last_degenerate = self.last_degenerate & mask
 
-    def _check_active(self, active) -> torch.Tensor | None:
-        """``active`` as a ``(B,)`` bool tensor on the filter's device, or None when every row is active."""
-        if active is None:
-            return None
-        a = as_tensor(active, "active", device=self.image.device)
-        if a.dtype != torch.bool:
-            raise TypeError(f"active: expected a bool tensor of shape (B,), got dtype {a.dtype}")
-        if tuple(a.shape) != (self.batch_size,):
-            raise ValueError(f"active: expected shape (B,) = ({self.batch_size},), got {tuple(a.shape)}")
-        return None if bool(a.all()) else a
-
     def _fast_moves(self, start: torch.Tensor, logliks, acts: torch.Tensor, rows=None) -> bool:
         """The ``M`` moves with one finiteness test for all of them at the end: True (and the belief
         updated) when every normaliser of the filters ``rows`` (a ``(B,)`` bool mask; None: all) was
