@@ -211,9 +211,7 @@ def step_beliefs(
     only the environment's copy of their belief (which it never refreshes from an inactive row) stays
     right, so that filter object's own rows of a finished episode are not to be read.
     """
-    if active.all():
-        filt.step_moves(observations, actions)
-    elif masked:
+    if masked and not active.all():
         filt.step_moves(observations, actions, active=torch.from_numpy(active).to(actions.device))
     else:
         filt.step_moves(observations, actions)
