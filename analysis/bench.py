@@ -3,6 +3,7 @@
     python -m analysis.bench --json results/bench.json --markdown BENCHMARKS.md
     python -m analysis.bench --quick --json /tmp/bench.json          # under 2 minutes
     python -m analysis.bench --render results/bench.json --markdown BENCHMARKS.md   # tables only
+    python -m analysis.bench --particle-only --json /tmp/particle.json   # the particle filter only
 
 Measured (each figure the median of ``--repeats`` timed repeats):
 
@@ -18,8 +19,9 @@ Measured (each figure the median of ``--repeats`` timed repeats):
 * likelihood maps/s of the factorized and the U-Net observation model (B = 8, five moves per call) and
   their per-episode image encoding;
 * the whole learned-filter step of ``analysis.filter_eval`` (B = 50): factorized vs U-Net;
-* the particle filter's step (B = 8 filters of 1,000 and of 4,096 particles, resampling every update)
-  against a loop over the filters doing the same in numpy with filterpy's ``systematic_resample``.
+* the particle filter's step (B = 8 filters of 1,000 and of 4,096 particles, and B = 64 of 1,000,
+  resampling every update) against a loop over the filters doing the same in numpy with filterpy's
+  ``systematic_resample`` (``--particle-only`` measures only this).
 
 Speed is reported in ratios measured in the same run: absolute numbers vary ~3x between machines here.
 """
@@ -334,20 +336,27 @@ def learned_step_ms(seconds: float, repeats: int, batch: int = 50) -> dict:
     return out
 
 
-PARTICLE_COUNTS = (1000, 4096)  # the benchmark's count, and one particle per cell of the 64 x 64 map
+# (filters, particles per filter): the issue's B = 8 at the benchmark's 1,000 particles and at one particle per
+# cell of the 64 x 64 map, then B = 64, where batching the filters
+# into one set of tensor ops (the point of ParticleFilter's design) meets 64 turns of the filterpy loop
+PARTICLE_CASES = ((8, 1000), (8, 4096), (64, 1000))
 
 
-def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, counts=PARTICLE_COUNTS) -> dict:
-    """One step of ``b`` particle filters of ``n`` particles each, for every ``n`` in ``counts``, all timed
-    in turns in one run: ``ParticleFilter`` (predict: the move with the stay-on-edge rule and the jitter;
-    update: the bilinear likelihood at the particles, normalisation, ESS, systematic resampling) against a
-    plain loop over the ``b`` filters doing the same in numpy with filterpy's ``systematic_resample``.
+def particle_vs_filterpy(seconds: float, repeats: int, cases=PARTICLE_CASES) -> dict:
+    """One step of ``b`` particle filters of ``n`` particles each, for every ``(b, n)`` in ``cases``, all
+    timed in turns in one run: ``ParticleFilter`` (predict: the move with the stay-on-edge rule and the
+    jitter; update: the bilinear likelihood at the particles, normalisation, ESS, systematic resampling)
+    against a plain loop over the ``b`` filters doing the same in numpy with filterpy's
+    ``systematic_resample`` (filterpy's resampling functions take one filter's weights at a time).
 
     Both read the same 16 random likelihood maps and 16 random action vectors in turn (a random walk: an
     always-north walk would park every particle on the top edge), and both resample every filter at every
     update (``ess_threshold=1``: the jitter and the maps keep the weights uneven). The filterpy side reads
     the likelihood of the nearest cell, which is less work than ours (four cells, interpolated in log
-    space), and normalises in float64 numpy."""
+    space), skips the ESS, and normalises in float64 numpy.
+
+    Returns ``rows`` (one dict per case) and, for the cases with ``b = 8``, ``by_particles`` keyed by
+    ``n`` and the first case's figures as flat keys (the layout of earlier runs)."""
     import numpy as np
     import torch
     from filterpy.monte_carlo import systematic_resample
@@ -357,20 +366,20 @@ def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, counts=PARTIC
     from tactile_bayes.observation import GivenLikelihood
 
     g = torch.Generator().manual_seed(0)
-    maps = torch.randn(16, b, 64, 64, generator=g)
-    acts = torch.randint(0, 4, (16, b), generator=g)
-    lik = maps.numpy().astype(np.float64)
-    act_np = acts.numpy()
     deltas = np.asarray(MOVE_DELTAS, dtype=np.float64)
     fns: dict = {}
     filters: dict = {}
     states: dict = {}
     with torch.inference_mode():
-        for n in counts:
+        for b, n in cases:
+            maps = torch.randn(16, b, 64, 64, generator=g)
+            acts = torch.randint(0, 4, (16, b), generator=g)
+            lik = maps.numpy().astype(np.float64)
+            act_np = acts.numpy()
             pf = tb.ParticleFilter(GivenLikelihood(), num_particles=n, ess_threshold=1.0, generator=g)
             pf.reset(torch.zeros(b, 64, 64))
-            filters[n] = pf
-            state = states[n] = {
+            filters[b, n] = pf
+            state = states[b, n] = {
                 "calls": 0,
                 "calls_theirs": 0,
                 "pos": pf.positions.numpy().astype(np.float64),  # the same start for both
@@ -379,13 +388,13 @@ def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, counts=PARTIC
                 "before": int(pf.num_resamples.sum()),
             }
 
-            def ours(pf=pf, state=state):
+            def ours(pf=pf, state=state, maps=maps, acts=acts):
                 k = state["calls"] % 16
                 pf.predict(acts[k])
                 pf.update(maps[k], acts[k])
                 state["calls"] += 1
 
-            def theirs(state=state, n=n, sigma=pf.motion_noise):
+            def theirs(state=state, b=b, n=n, lik=lik, act_np=act_np, sigma=pf.motion_noise):
                 k = state["calls_theirs"] % 16
                 state["calls_theirs"] += 1
                 m, a = lik[k], act_np[k]
@@ -404,22 +413,31 @@ def particle_vs_filterpy(seconds: float, repeats: int, b: int = 8, counts=PARTIC
                     pos[i] = p[systematic_resample(w)]
                     logw[i] = -math.log(n)
 
-            fns[f"ours_{n}"] = (ours, 1)
-            fns[f"theirs_{n}"] = (theirs, 1)
+            fns[f"ours_{b}_{n}"] = (ours, 1)
+            fns[f"theirs_{b}_{n}"] = (theirs, 1)
         t = _interleaved(fns, 2 * seconds, repeats)
-    out: dict = {"filters": b, "by_particles": {}}
-    for n in counts:
-        st = states[n]
-        resampled = (int(filters[n].num_resamples.sum()) - st["before"]) / (max(1, st["calls"]) * b)
-        out["by_particles"][str(n)] = {
-            "particle_update_ms": t[f"ours_{n}"] * 1e3,
-            "filterpy_loop_ms": t[f"theirs_{n}"] * 1e3,
-            "speedup": t[f"theirs_{n}"] / t[f"ours_{n}"],
-            "fraction_resampled": resampled,
-        }
-    # the benchmark's particle count keeps the flat keys of earlier runs
-    first = out["by_particles"][str(counts[0])]
-    out.update(first, particles=counts[0])
+    rows = []
+    for b, n in cases:
+        st = states[b, n]
+        resampled = (int(filters[b, n].num_resamples.sum()) - st["before"]) / (max(1, st["calls"]) * b)
+        rows.append(
+            {
+                "filters": b,
+                "particles": n,
+                "particle_update_ms": t[f"ours_{b}_{n}"] * 1e3,
+                "filterpy_loop_ms": t[f"theirs_{b}_{n}"] * 1e3,
+                "speedup": t[f"theirs_{b}_{n}"] / t[f"ours_{b}_{n}"],
+                "fraction_resampled": resampled,
+            }
+        )
+    keep = ("particle_update_ms", "filterpy_loop_ms", "speedup", "fraction_resampled")
+    out: dict = {
+        "filters": cases[0][0],
+        "rows": rows,
+        "by_particles": {str(r["particles"]): {k: r[k] for k in keep} for r in rows if r["filters"] == 8},
+    }
+    # the benchmark's case (B = 8, 1,000 particles) keeps the flat keys of earlier runs
+    out.update({k: rows[0][k] for k in keep}, particles=cases[0][1])
     return out
 
 
@@ -460,6 +478,25 @@ def run(
     repeats = repeats if repeats is not None else (3 if quick else 5)
     with filter_threads():  # one torch thread, as the environments use; the caller's setting is restored
         return _run(quick, presets, nthread, seconds, repeats, log)
+
+
+def run_particle(quick: bool = False, seconds: float | None = None, repeats: int | None = None) -> dict:
+    """Only :func:`particle_vs_filterpy`, with :func:`run`'s defaults and thread setting, as a JSON-able dict
+    (``--particle-only``: the section the particle filter's own work changes, in seconds instead of minutes)."""
+    from envs.core.filters import filter_threads
+
+    seconds = seconds if seconds is not None else (0.6 if quick else 3.0)
+    repeats = repeats if repeats is not None else (3 if quick else 5)
+    t_start = time.perf_counter()
+    with filter_threads():
+        report = {
+            "machine": machine(),
+            "settings": {"quick": quick, "seconds": seconds, "repeats": repeats, "particle_only": True},
+            "particle": particle_vs_filterpy(seconds, repeats),
+        }
+    report["particle_vs_filterpy_speedup"] = report["particle"]["speedup"]
+    report["seconds"] = round(time.perf_counter() - t_start, 1)
+    return report
 
 
 def _run(quick: bool, presets, nthread, seconds: float, repeats: int, log) -> dict:
@@ -610,36 +647,7 @@ def markdown(
         )
     if "learned_unet_over_factorized" in q:
         lines += ["", f"Whole step, U-Net / factorized: {q['learned_unet_over_factorized']:.1f}x."]
-    pf = r["particle"]
-    by_n = pf.get("by_particles") or {str(pf.get("particles", 1000)): pf}
-    lines += [
-        "",
-        "## Particle filter vs filterpy",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        f"One step of {pf.get('filters', 8)} filters (predict: the move with the stay-on-edge rule and the "
-        "jitter; update: likelihood at the particles, normalisation, resampling) by `ParticleFilter`, against "
-        "a Python loop over the filters doing the same with numpy and `filterpy.monte_carlo.systematic_resample` "
-        "(the loop reads the nearest cell's likelihood, ours interpolates four). "
-        + (
-            "Both follow the same random walk over the same random likelihood maps and resample every filter "
-            "at every update; the particle counts are timed in turns in the same run "
-            "(`analysis.bench.particle_vs_filterpy`)."
-            if "by_particles" in pf
-            else "(A run from before the random-walk workload: every move went north.)"
-        ),
-        "",
-        "| particles per filter | ParticleFilter step (ms) | filterpy loop (ms) | speed-up | fraction resampled |",
-        "|---|---|---|---|---|",
-    ]
-    for n, row in by_n.items():
-        lines.append(
-            f"| {int(n):,} | {row['particle_update_ms']:.3f} | {row['filterpy_loop_ms']:.3f} | "
-            f"{row['speedup']:.1f}x | {row.get('fraction_resampled', float('nan')):.2f} |"
-        )
+    lines += particle_markdown(r["particle"], command)
     lines += [
         "",
         f"The whole run took {r['seconds']:.0f} s.",
@@ -652,6 +660,46 @@ def markdown(
     if baseline is not None:
         lines += _baseline_table(r, baseline, baseline_path)
     return "\n".join(lines)
+
+
+def particle_markdown(pf: dict, command: str) -> list[str]:
+    """The "Particle filter vs filterpy" section from a run's ``particle`` dict (any layout it has had)."""
+    if "rows" in pf:
+        rows = pf["rows"]
+    else:  # runs from before the B = 64 case: B = 8, keyed by particle count (or one flat count)
+        by_n = pf.get("by_particles") or {str(pf.get("particles", 1000)): pf}
+        rows = [{"filters": pf.get("filters", 8), "particles": int(n), **row} for n, row in by_n.items()]
+    lines = [
+        "",
+        "## Particle filter vs filterpy",
+        "",
+        "```bash",
+        command,
+        "```",
+        "",
+        "One step of B filters (predict: the move with the stay-on-edge rule and the jitter; update: "
+        "likelihood at the particles, normalisation, resampling) by `ParticleFilter`, against a Python loop "
+        "over the filters doing the same with numpy and `filterpy.monte_carlo.systematic_resample` (the loop "
+        "reads the nearest cell's likelihood, ours interpolates four). "
+        + (
+            "Both follow the same random walk over the same random likelihood maps and resample every filter "
+            "at every update; the cases are timed in turns in the same run "
+            "(`analysis.bench.particle_vs_filterpy`)."
+            if "by_particles" in pf
+            else "(A run from before the random-walk workload: every move went north.)"
+        ),
+        "",
+        "| filters (B) | particles per filter | ParticleFilter step (ms) | filterpy loop (ms) | speed-up "
+        "| fraction resampled |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row['filters']} | {int(row['particles']):,} | {row['particle_update_ms']:.3f} | "
+            f"{row['filterpy_loop_ms']:.3f} | {row['speedup']:.1f}x | "
+            f"{row.get('fraction_resampled', float('nan')):.2f} |"
+        )
+    return lines
 
 
 def _baseline_table(r: dict, base: dict, path: str | None) -> list[str]:
@@ -759,6 +807,8 @@ class Args:
     """timed repeats per figure (None: 5, with --quick 3)"""
     sb3: bool = False
     """also PPO-Belief training against Stable-Baselines3 PPO (analysis.bench_ppo; pip install -e ".[sb3]")"""
+    particle_only: bool = False
+    """measure only the particle filter against filterpy (JSON only: no tables, no baseline)"""
 
 
 def check_args(args: Args) -> list[str]:
@@ -777,6 +827,11 @@ def check_args(args: Args) -> list[str]:
         args.repeats is None or args.repeats >= 1, f"--repeats: expected an integer >= 1, got {args.repeats}"
     )
     require(args.render is None or args.markdown is not None, "--render needs --markdown")
+    require(
+        not args.particle_only or (args.markdown is None and args.render is None and args.baseline is None),
+        "--particle-only writes only --json: the tables need a whole run",
+    )
+    require(not (args.particle_only and args.sb3), "--particle-only measures nothing else: drop --sb3")
     return presets
 
 
@@ -789,6 +844,18 @@ def bench(args: Args) -> int:
         _atomic_write_text(
             args.markdown, markdown(report, report["command"], str(args.render), baseline, baseline_path)
         )
+        return 0
+    if args.particle_only:
+        report = run_particle(quick=args.quick, seconds=args.seconds, repeats=args.repeats)
+        report["command"] = command_line()
+        for row in report["particle"]["rows"]:
+            print(
+                f"B={row['filters']:3d} N={row['particles']:5d}: ParticleFilter {row['particle_update_ms']:.3f} ms, "
+                f"filterpy loop {row['filterpy_loop_ms']:.3f} ms, speed-up {row['speedup']:.1f}x",
+                flush=True,
+            )
+        if args.json is not None:
+            _atomic_write_text(args.json, json.dumps(report, indent=2))
         return 0
     report = run(
         quick=args.quick,

@@ -40,12 +40,18 @@ def _uniform(shape: tuple[int, ...], generator: torch.Generator | None, device) 
     the CPU), instead of failing on a device mismatch.
     """
     gen_device = generator.device if generator is not None else device
-    return torch.rand(shape, generator=generator, device=gen_device, dtype=torch.float64).to(device)
+    u = torch.rand(shape, generator=generator, device=gen_device, dtype=torch.float64)
+    return u if u.device == device else u.to(device)
 
 
-def _normal(shape: tuple[int, ...], generator: torch.Generator | None, device) -> torch.Tensor:
-    gen_device = generator.device if generator is not None else device
-    return torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32).to(device)
+def _normal(shape: tuple[int, ...], generator: torch.Generator | None, device, out=None) -> torch.Tensor:
+    """N(0, 1) float32 of ``shape``, drawn as :func:`_uniform` draws; into ``out`` (on ``device``, of
+    ``shape``) when given and the generator is on ``device`` too (the same numbers, without a fresh tensor)."""
+    gen_device = torch.device(generator.device if generator is not None else device)
+    if out is not None and gen_device == out.device:
+        return torch.randn(shape, generator=generator, out=out)
+    z = torch.randn(shape, generator=generator, device=gen_device, dtype=torch.float32)
+    return z if z.device == device else z.to(device)
 
 
 def _weights(log_weights, name: str = "log_weights") -> tuple[torch.Tensor, bool]:
@@ -136,28 +142,36 @@ def systematic_resample(
     return idx[0] if squeeze else idx
 
 
-def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None) -> torch.Tensor:
+def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None, work=None) -> torch.Tensor:
     """``F^{-1}((k + u) / N)`` for all ``k``, without a binary search per point.
 
     The points are sorted, so the inverse CDF is a count: slot ``k`` gets particle ``#{i : C_i <= k}``, with
     ``C_i = #{k : (k + u) / N < cdf_i}`` the number of points below ``cdf_i``. ``C_i`` is
     ``ceil(N cdf_i - u)`` up to rounding, corrected by one exact comparison each way with the points as
     :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s (right=True) bit for bit,
-    at a fraction of the cost of a binary search per point (which was the largest single cost of the
-    filter's update; see BENCHMARKS.md for the step's timings).
+    at a fraction of the cost of a binary search per point (``torch.searchsorted`` of 8 x 1,000 points took
+    longer on this CPU than the whole rest of the filter's step).
+
+    ``work`` (:class:`_Workspace` of the same ``(B, N)``) lends the buffers; the indices are then a view of
+    one of them, valid until the next call with the same ``work``.
     """
     b, n = w.shape
     if u is None:
         u = _uniform((b, 1), generator, w.device)
-    cdf = w.cumsum(dim=1)
-    count = (cdf * n - u).ceil_().clamp_(0, n)
+    if work is None:
+        work = _Workspace(b, n, w.device, bilinear=False)
+    cdf = torch.cumsum(w, dim=1, out=work.cdf)
+    count = torch.mul(cdf, n, out=work.count).sub_(u).ceil_().clamp_(0, n)
     # the candidate is off by at most one (N cdf - u within a few ulps of an integer): test the points
     # (count - 1 + u) / N and (count + u) / N themselves, computed as the strata points are
-    too_many = (count - 1).add_(u).div_(n) >= cdf
-    too_few = (count + u).div_(n) < cdf
-    count = count.long().sub_(too_many.long()).add_(too_few.long()).clamp_(0, n)
-    slots = torch.zeros(b, n + 1, dtype=torch.long, device=w.device)
-    slots.scatter_add_(1, count, torch.ones_like(count))
+    too_many = torch.sub(count, 1, out=work.point).add_(u).div_(n) >= cdf
+    too_few = torch.add(count, u, out=work.point).div_(n) < cdf
+    # the corrections are 0 or 1, so adding the bools in float64 is exact (and skips two int conversions)
+    count.add_(too_few).add_(too_many, alpha=-1).clamp_(0, n)
+    slot_of = work.slot_of
+    slot_of.copy_(count)
+    slots = work.slots.zero_()
+    slots.scatter_add_(1, slot_of, work.ones)
     idx = slots.cumsum_(dim=1)[:, :n]
     if bool((idx[:, -1] >= n).any()):  # points at or past cdf[-1] < 1 (rounding): the last positive weight
         last_positive = torch.where(w > 0, torch.arange(n, device=w.device), -1).amax(dim=1)
@@ -211,6 +225,18 @@ _FROM_WEIGHTS = {
 def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     """``ESS = (sum_i w_i)^2 / sum_i w_i^2`` ``(B,)`` from log-weights ``(B, N)``, computed in log space."""
     return torch.exp(2 * torch.logsumexp(log_weights, dim=-1) - torch.logsumexp(2 * log_weights, dim=-1))
+
+
+def _ess_below(
+    log_w: torch.Tensor, peak: torch.Tensor, threshold: float, scratch: torch.Tensor
+) -> torch.Tensor:
+    """``effective_sample_size(log_w) < threshold`` ``(B,)`` for finite rows whose maxima ``peak`` ``(B, 1)``
+    are known, bit for bit: the two log-sum-exps written out as torch.logsumexp computes them, with the
+    maxima given (those of ``2 log w`` are ``2 peak`` exactly) and one ``(B, N)`` ``scratch`` buffer."""
+    lse1 = torch.sub(log_w, peak, out=scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
+    peak2 = peak * 2
+    lse2 = torch.mul(log_w, 2, out=scratch).sub_(peak2).exp_().sum(dim=1).log_().add_(peak2[:, 0])
+    return (2 * lse1 - lse2).exp_() < threshold
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -275,22 +301,26 @@ def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int,
     if work is None:
         work = _Workspace(b, n, planar.device)
     # outside the centre lattice: the edge cell (edge replication)
+    q = work.plane
     if h == w:
-        q = planar.clamp(0, h - 1)
+        torch.clamp(planar, 0, h - 1, out=q)
     else:
-        q = torch.stack([planar[:, 0].clamp(0, h - 1), planar[:, 1].clamp(0, w - 1)], dim=1)
-    q0 = q.floor()
-    f = q - q0  # (B, 2, N) fractional row and column
-    top_left = q0[:, 1].add(q0[:, 0], alpha=w).long()  # exact: small integers in float
-    cells = torch.add(top_left[:, None, :], _corner_offsets(w, planar.device), out=work.cells)
-    vals = torch.gather(padded, 1, cells.view(b, 4 * n), out=work.vals).view(b, 4, n)
-    g = torch.stack([1 - f, f], dim=2, out=work.axis_weights)  # (B, axis, 2, N): (1 - f, f) per axis
+        torch.clamp(planar[:, 0], 0, h - 1, out=work.plane_rows)
+        torch.clamp(planar[:, 1], 0, w - 1, out=work.plane_cols)
+    q0 = torch.floor(q, out=work.plane0)
+    f = torch.sub(q, q0, out=work.frac)  # (B, 2, N) fractional row and column, into (1 - f, f) per axis
+    torch.sub(work.one, f, out=work.one_minus_frac)
+    top_left = torch.add(work.floor_cols, work.floor_rows, alpha=w, out=work.plane_rows)  # exact: integers
+    work.top_left.copy_(top_left)
+    torch.add(work.top_left_b, _corner_offsets(w, planar.device), out=work.cells)
+    torch.gather(padded, 1, work.cells_flat, out=work.vals)
     # beta[b, i, j] = g[b, row, i] * g[b, col, j]: (1-fr)(1-fc), (1-fr) fc, fr (1-fc), fr fc
-    beta = torch.mul(g[:, 0, :, None], g[:, 1, None], out=work.corner_weights)
-    terms = beta.view(b, 4, n).log_().add_(vals)
+    torch.mul(work.row_weights, work.col_weights, out=work.corner_weights)
+    terms = work.corners.log_().add_(work.vals_corners)
     # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
     # All four -inf: the clamp keeps the peak finite, so the result is log 0 = -inf, not NaN.
-    peak = terms.amax(dim=1).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    peak = torch.amax(terms, dim=1, out=work.scratch).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    # a fresh (B, N) result: the filter's update makes it the new log-weights in place
     return terms.sub_(peak[:, None]).exp_().sum(dim=1).log_().add_(peak)
 
 
@@ -298,13 +328,45 @@ _FLOAT_MAX = torch.finfo(torch.float32).max
 
 
 class _Workspace:
-    """Buffers for :func:`_bilinear_planar` at ``B`` filters of ``N`` particles, reused by every update."""
+    """Buffers for the intermediates of one update of ``B`` filters of ``N`` particles, reused by every
+    update of the episode: at ``(8, 4, 1000)`` and beyond they are 128 KB and more, and fresh memory of that
+    size for every update (pages the allocator takes from the OS and gives back) cost more than some of the
+    ops that fill them. Nothing in here outlives the call that fills it: the filter's state is always fresh
+    tensors, so a reference a user keeps to ``positions`` or ``log_weights`` never changes under them."""
 
-    def __init__(self, b: int, n: int, device):
+    def __init__(self, b: int, n: int, device, bilinear: bool = True):
+        f32, f64 = torch.float32, torch.float64
+        # systematic resampling, (B, N) in float64 as the weights, and the (B, N + 1) slot counts
+        self.cdf = torch.empty(b, n, dtype=f64, device=device)
+        self.count = torch.empty(b, n, dtype=f64, device=device)
+        self.point = torch.empty(b, n, dtype=f64, device=device)
+        self.slot_of = torch.empty(b, n, dtype=torch.long, device=device)
+        self.slots = torch.empty(b, n + 1, dtype=torch.long, device=device)
+        self.ones = torch.ones(b, n, dtype=torch.long, device=device)
+        if not bilinear:
+            return
+        self.one = torch.ones(1, dtype=f32, device=device)
+        self.plane = torch.empty(b, 2, n, dtype=f32, device=device)
+        self.plane0 = torch.empty(b, 2, n, dtype=f32, device=device)
+        self.top_left = torch.empty(b, n, dtype=torch.long, device=device)
         self.cells = torch.empty(b, 4, n, dtype=torch.long, device=device)
-        self.vals = torch.empty(b, 4 * n, dtype=torch.float32, device=device)
-        self.axis_weights = torch.empty(b, 2, 2, n, dtype=torch.float32, device=device)
-        self.corner_weights = torch.empty(b, 2, 2, n, dtype=torch.float32, device=device)
+        self.vals = torch.empty(b, 4 * n, dtype=f32, device=device)
+        self.axis_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)  # (B, axis, (1 - f, f), N)
+        self.corner_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)
+        self.scratch = torch.empty(b, n, dtype=f32, device=device)
+        # the views the bilinear read takes of them, made once (each view is an op of its own per call)
+        self.plane_rows, self.plane_cols = self.plane[:, 0], self.plane[:, 1]
+        self.floor_rows, self.floor_cols = self.plane0[:, 0], self.plane0[:, 1]
+        self.one_minus_frac, self.frac = self.axis_weights[:, :, 0], self.axis_weights[:, :, 1]
+        self.row_weights, self.col_weights = self.axis_weights[:, 0, :, None], self.axis_weights[:, 1, None]
+        self.top_left_b = self.top_left[:, None, :]
+        self.cells_flat = self.cells.view(b, 4 * n)
+        self.vals_corners = self.vals.view(b, 4, n)
+        self.corners = self.corner_weights.view(b, 4, n)
+        # the prediction's (B, 2, N) planes and its (B, N, 2) jitter, drawn in that order
+        self.cell = torch.empty(b, 2, n, dtype=f32, device=device)
+        self.edge = torch.empty(b, 2, n, dtype=f32, device=device)
+        self.noise = torch.empty(b, n, 2, dtype=f32, device=device)
 
 
 _OFFSETS: dict = {}
@@ -471,11 +533,22 @@ class ParticleFilter(Filter):
         Computed on the ``(B, 2, N)`` view of the particles (``positions`` is its ``(B, N, 2)`` transpose):
         there every per-axis constant broadcasts along contiguous rows of N values.
         """
+        return self._predict(self._action(action))
+
+    def step(self, observation: Any, action) -> ParticleFilter:
+        """``bel_t = eta * f_O(o_t, a_t, I) * f_T(bel_{t-1}, a_t)``: :meth:`predict` then :meth:`update`, with
+        the action checked once for both."""
         action = self._action(action)
+        self._predict(action)
+        return self._update(observation, action)
+
+    def _predict(self, action: torch.Tensor) -> ParticleFilter:
+        """:meth:`predict` of an action :meth:`_action` has checked."""
         b, n = self.log_weights.shape
         h, w = self.image.shape[1:]
         device = self.positions.device
         planar = self.positions.transpose(1, 2)
+        work = self._work
         if self.transition_noise > 0:
             direction = action[:, None].expand(b, n)
             slip = _uniform((b, n), self.generator, device) < self.transition_noise
@@ -485,22 +558,28 @@ class ParticleFilter(Filter):
             delta = self._deltas[direction].transpose(1, 2)
         else:  # every particle of a filter moves alike: one (B, 2, 1) offset, no (B, N) table lookup
             delta = self._deltas.index_select(0, action)[:, :, None]  # index_select: no advanced indexing
-        moved = planar + delta
-        # A move changes one axis; its destination cell floor(x + 1/2) is on the grid iff it equals its
-        # clamp to 0..size-1, and the move is then taken: x + d * inside, inside = 1 - |cell - clamp(cell)|
+        # A move changes one axis; its destination cell floor(x + d + 1/2) is on the grid iff it equals its
+        # clamp to 0..size-1, and the move is then taken: x + d * inside, inside = 1 - (cell - clamp(cell))^2
         # in {0, 1} (the cell is at most one off the grid). The other axis has d = 0 and keeps its value.
         # Float arithmetic, not comparisons and torch.where: on the CPU, ops that make or read bool
         # tensors of this size run several times slower than float arithmetic on the same elements.
-        cell = (moved + 0.5).floor_()
+        # Every product here is of values in {-1, 0, 1}, so exact: addcmul's fused form rounds as the
+        # separate multiply and add did.
+        cell = torch.add(planar, delta, out=work.cell).add_(0.5).floor_()
+        edge = work.edge
         if h == w:
-            off = cell - cell.clamp(0, h - 1)
+            torch.clamp(cell, 0, h - 1, out=edge)
         else:
-            off = cell - torch.stack([cell[:, 0].clamp(0, h - 1), cell[:, 1].clamp(0, w - 1)], dim=1)
-        pos = planar + delta * off.abs_().neg_().add_(1)
+            torch.clamp(cell[:, 0], 0, h - 1, out=edge[:, 0])
+            torch.clamp(cell[:, 1], 0, w - 1, out=edge[:, 1])
+        off = cell.sub_(edge)
+        inside = torch.addcmul(work.one, off, off, value=-1, out=edge)
+        pos = torch.addcmul(planar, delta, inside)  # a fresh tensor: the new state
         if self.motion_noise > 0:
             # the same draws as a (B, N, 2) tensor, so a seed gives the particles it always gave
-            jitter = _normal((b, n, 2), self.generator, device).transpose(1, 2) * self.motion_noise
-            pos = pos.add_(jitter)
+            noise = _normal((b, n, 2), self.generator, device, out=work.noise).transpose(1, 2)
+            # x + (noise * sigma) * 1: the product rounded once, as the separate multiply and add did
+            pos.addcmul_(noise, work.one, value=self.motion_noise)
             if h == w:  # _clamp_to_grid, with scalar bounds where both axes share them
                 pos.clamp_(-0.5, h - 0.5 - 1e-3)
             else:
@@ -549,18 +628,28 @@ class ParticleFilter(Filter):
         return loglik if beta == 1.0 else beta * loglik
 
     def update(self, observation: Any, action) -> ParticleFilter:
-        """``log w_i <- log w_i + log L(x_i)``, normalised in log space; resample where ``ESS/N < threshold``."""
-        action = self._action(action)
+        """``log w_i <- log w_i + log L(x_i) - logsumexp_j (log w_j + log L(x_j))``; then resample where
+        ``ESS / N < ess_threshold``, ``ESS = exp(2 logsumexp_i log w_i - logsumexp_i 2 log w_i)``."""
+        return self._update(observation, self._action(action))
+
+    def _update(self, observation: Any, action: torch.Tensor) -> ParticleFilter:
+        """:meth:`update` for an action :meth:`_action` has checked."""
         loglik = self._checked_log_likelihood(observation, action)
         b, h, w = self.image.shape
         n = self.num_particles
+        work = self._work
         self._padded[:, : h * w].view(b, h, w).copy_(loglik)  # float32, as the particles
         planar = self.positions.transpose(1, 2)  # (B, 2, N); contiguous when the filter wrote it
-        ll = _bilinear_planar(self._padded, planar, h, w, self._work)
-        log_w = self.log_weights + ll
-        log_z = torch.logsumexp(log_w, dim=1)
-        # log_z is finite or -inf (every weight and likelihood is < +inf): one reduction tells which
-        any_bad = not bool(log_z.amin() > -math.inf)
+        log_w = _bilinear_planar(self._padded, planar, h, w, work).add_(self.log_weights)
+        # log_z = logsumexp(log_w) written out, op for op as torch.logsumexp computes it (so bit for bit),
+        # to keep its row maxima: the ESS below needs the normalised weights' maxima, which are these
+        # shifted by log_z (rounding is monotone, so max(x_i - c) = max(x_i) - c exactly)
+        peak = log_w.amax(dim=1, keepdim=True)
+        # a row's maximum is -inf (every particle impossible) exactly when its log_z is: one reduction tells
+        any_bad = not bool(peak.amin() > -math.inf)
+        if any_bad:  # torch.logsumexp takes 0 for an infinite maximum; any finite value gives the same -inf
+            peak.clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+        log_z = torch.sub(log_w, peak, out=work.scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
         bad = torch.isneginf(log_z) if any_bad else None
         if any_bad and self.on_degenerate == "raise":
             # an inactive row of a masked step_moves is no error: it is reset here (drawing what a reset
@@ -568,23 +657,29 @@ class ParticleFilter(Filter):
             raising = bad if self._row_mask is None else bad & self._row_mask
             if bool(raising.any()):
                 raise DegenerateLikelihoodError(raising.nonzero().flatten().tolist())
-        log_w = log_w - (torch.where(bad, torch.zeros_like(log_z), log_z) if any_bad else log_z)[:, None]
         if any_bad:  # on_degenerate == "reset", or only inactive rows are degenerate
+            log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
             rows = bad.nonzero().flatten()
             planar = planar.clone()
             planar[rows] = self._sample_prior(rows).transpose(1, 2)
             log_w[rows] = -math.log(n)
             self.last_degenerate = bad
         else:
+            log_w.sub_(log_z[:, None])
             self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
         if self.ess_threshold > 0:  # (ESS < 0 never holds)
-            need = effective_sample_size(log_w) < self.ess_threshold * n
             if any_bad:
-                need &= ~bad
+                need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
+            else:
+                need = _ess_below(log_w, peak.sub_(log_z[:, None]), self.ess_threshold * n, work.scratch)
             n_need = int(need.sum())
             if n_need == b:  # every filter resamples (the common case): no row selection
                 # the public resamplers' softmax, without their input checks
-                idx = _FROM_WEIGHTS[self.resampling](torch.softmax(log_w.double(), dim=1), self.generator)
+                weights = torch.softmax(log_w, dim=1, dtype=torch.float64)
+                if self.resampling == "systematic":
+                    idx = _systematic(weights, self.generator, work=work)
+                else:
+                    idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)
                 planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
                 log_w = torch.full_like(log_w, -math.log(n))
                 self.num_resamples = self.num_resamples + 1

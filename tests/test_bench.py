@@ -54,13 +54,16 @@ def test_json_has_every_key_with_positive_figures(report):
         _positive(v) for v in r["likelihood_maps_per_s"].values()
     )
     assert _positive(r["particle_vs_filterpy_speedup"])
-    # the benchmark's 1,000 particles and one particle per cell of the 64 x 64 map, timed in the same run
-    by_n = r["particle"]["by_particles"]
-    assert set(by_n) == {"1000", "4096"}
-    for row in by_n.values():
+    # B = 8 at the benchmark's 1,000 particles and at one particle per cell of the 64 x 64 map, and B = 64,
+    # timed in the same run
+    rows = r["particle"]["rows"]
+    assert [(row["filters"], row["particles"]) for row in rows] == [(8, 1000), (8, 4096), (64, 1000)]
+    for row in rows:
         assert all(_positive(row[k]) for k in ("particle_update_ms", "filterpy_loop_ms", "speedup"))
         assert row["fraction_resampled"] == 1.0  # both sides resample every filter at every update
-    assert r["particle_vs_filterpy_speedup"] == by_n["1000"]["speedup"]
+    by_n = r["particle"]["by_particles"]  # the B = 8 rows in the layout of earlier runs
+    assert set(by_n) == {"1000", "4096"} and by_n["4096"]["speedup"] == rows[1]["speedup"]
+    assert r["particle_vs_filterpy_speedup"] == by_n["1000"]["speedup"] == rows[0]["speedup"]
     assert r["machine"]["cpus"] >= 1 and r["machine"]["torch_threads"] >= 1
     assert r["command"].startswith("python -m analysis.bench --quick")
 
@@ -69,8 +72,9 @@ def test_markdown_renders_from_the_json_with_the_command(report):
     r, md, out = report
     assert md.count("python -m analysis.bench --quick") >= 4  # beside every table
     assert f"{r['vec_env_steps_per_s']['uncluttered']:,.0f}" in md
-    for n, row in r["particle"]["by_particles"].items():
-        assert f"| {int(n):,} | {row['particle_update_ms']:.3f} | {row['filterpy_loop_ms']:.3f} |" in md
+    for row in r["particle"]["rows"]:
+        b, n = row["filters"], row["particles"]
+        assert f"| {b} | {n:,} | {row['particle_update_ms']:.3f} | {row['filterpy_loop_ms']:.3f} |" in md
     again = out / "again.md"
     assert bench.main(["--render", str(out / "b.json"), "--markdown", str(again)]) == 0
     assert again.read_text().split("\n")[3:] == md.split("\n")[3:]
@@ -91,6 +95,8 @@ def test_markdown_renders_from_the_json_with_the_command(report):
         (["--repeats", "0"], "--repeats: expected an integer >= 1, got 0"),
         (["--seconds", "nan"], "--seconds: expected a positive number, got nan"),
         (["--render", "results/bench.json"], "--render needs --markdown"),
+        (["--particle-only", "--markdown", "B.md"], "--particle-only writes only --json"),
+        (["--particle-only", "--sb3"], "--particle-only measures nothing else"),
     ],
 )
 def test_bad_arguments_exit_with_a_message(capsys, argv, message):
@@ -98,6 +104,34 @@ def test_bad_arguments_exit_with_a_message(capsys, argv, message):
         bench.main(argv)
     assert err.value.code == 2
     assert f"python -m analysis.bench: error: {message}" in capsys.readouterr().err
+
+
+def test_particle_only_measures_the_particle_section(tmp_path, capsys):
+    path = tmp_path / "p.json"
+    argv = ["--particle-only", "--quick", "--seconds", "0.02", "--repeats", "1", "--json", str(path)]
+    assert bench.main(argv) == 0
+    r = json.loads(path.read_text())
+    assert "physics_agent_steps_per_s" not in r and r["settings"]["particle_only"]
+    assert [(row["filters"], row["particles"]) for row in r["particle"]["rows"]] == list(bench.PARTICLE_CASES)
+    assert r["particle_vs_filterpy_speedup"] == r["particle"]["rows"][0]["speedup"] > 0
+    assert r["command"].startswith("python -m analysis.bench --particle-only")
+    assert "B= 64 N= 1000: ParticleFilter" in capsys.readouterr().out
+
+
+def test_markdown_renders_a_particle_section_of_an_earlier_layout():
+    old = {
+        "filters": 8,
+        "by_particles": {
+            "1000": {
+                "particle_update_ms": 1.056,
+                "filterpy_loop_ms": 3.896,
+                "speedup": 3.69,
+                "fraction_resampled": 1.0,
+            }
+        },
+    }
+    lines = bench.particle_markdown(old, "python -m analysis.bench")
+    assert "| 8 | 1,000 | 1.056 | 3.896 | 3.7x | 1.00 |" in lines
 
 
 def test_unreadable_json_is_a_user_error(tmp_path, capsys):

@@ -371,6 +371,37 @@ def test_same_seed_bit_identical_and_seed_matters():
     assert not torch.equal(a.positions, c.positions)
 
 
+def test_step_is_predict_then_update_and_the_state_is_never_reused():
+    """``step`` checks the action once and draws what ``predict`` then ``update`` draw; the filter reuses work
+    buffers between updates, but a state tensor a caller keeps is never written again."""
+
+    def run(use_step: bool, resampling: str):
+        pf = make(5, transition_noise=0.1, ess_threshold=0.7, resampling=resampling).reset(
+            torch.zeros(3, 16, 12)
+        )
+        g = torch.Generator().manual_seed(4)
+        kept = []
+        for k in range(12):
+            a = torch.randint(0, 4, (3,), generator=g)
+            ll = gaussian_map(torch.tensor([[3 + k % 5, 4], [8, 8], [12, 2]]), 16, 12, 2.0)
+            if use_step:
+                pf.step(ll, a)
+            else:
+                pf.predict(a)
+                kept.append((pf.positions, pf.positions.clone()))
+                pf.update(ll, a)
+            kept.append((pf.positions, pf.positions.clone()))
+            kept.append((pf.log_weights, pf.log_weights.clone()))
+        return pf, kept
+
+    for resampling in ("systematic", "stratified"):
+        (a, kept_a), (b, kept_b) = run(True, resampling), run(False, resampling)
+        assert torch.equal(a.positions, b.positions) and torch.equal(a.log_weights, b.log_weights)
+        assert torch.equal(a.num_resamples, b.num_resamples) and int(a.num_resamples.sum()) > 0
+        for ref, copy in kept_a + kept_b:
+            assert torch.equal(ref, copy)
+
+
 def test_reset_samples_the_prior():
     h, w = 6, 7
     pf = make(num_particles=4000)
