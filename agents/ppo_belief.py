@@ -31,11 +31,18 @@ bootstrapped with the value of the final observation, which gymnasium's next-ste
 the done step itself. The step *after* a done resets the sub-environment and ignores its action
 (reward 0), so it carries no transition: it is masked out of GAE and of every loss.
 
-Reproducibility. ``--seed`` fixes everything on CPU (one torch thread by default, deterministic
-algorithms). Training episodes are seeded from ``(seed, update)`` at every checkpoint boundary (every
-``--checkpoint-every`` updates, whether or not a checkpoint is written there), so ``--resume`` restores
-model, optimiser, step counters and RNG states and continues the same curve bit for bit; episodes still
-running at a boundary are cut there (their last step is bootstrapped, like a rollout's end).
+Speed on a CPU. The rollout's forwards run with ``--torch-threads`` (1: the env's MuJoCo threads need
+the other cores), the update with ``--update-threads`` (1 by default; give it every core, ``0``, on an
+idle machine, best with ``OMP_WAIT_POLICY=PASSIVE`` set before Python starts), and the CNN is kept
+channels-last (``--channels-last``), which cuts the update's CPU time most. ``train`` gives the caller's
+torch thread count and deterministic mode back when it returns.
+
+Reproducibility. ``--seed`` fixes everything on CPU (deterministic algorithms; the thread counts and
+the layout are recorded with the run). Training episodes are seeded from ``(seed, update)`` at every
+checkpoint boundary (every ``--checkpoint-every`` updates, whether or not a checkpoint is written
+there), so ``--resume`` restores model, optimiser, step counters and RNG states and continues the same
+curve bit for bit; episodes still running at a boundary are cut there (their last step is
+bootstrapped, like a rollout's end).
 
 Artefacts (atomic: written to a temporary name, checked to load, then renamed): ``checkpoint.pt``
 (``torch.load(..., weights_only=True)``), TensorBoard events, and at the end ``policy/config.json`` +
@@ -45,6 +52,7 @@ wall time and SPS), loadable with ``analysis.evaluate.load_policy(path)``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -134,7 +142,22 @@ class Args:
     device: str = "auto"
     """torch device for the network: auto (cuda if available, else cpu), cpu, cuda, cuda:1, ..."""
     torch_threads: int = 1
-    """torch intra-op threads (1 leaves the second core to the MuJoCo rollout and keeps runs bit-exact)"""
+    """torch intra-op threads outside the PPO update (rollout forwards, evaluation): 1 leaves the other
+    cores to the MuJoCo rollout threads that run inside every env step"""
+    update_threads: int = 1
+    """torch intra-op threads during the PPO update, where no env runs (0: one per usable core). More
+    than 1 pays on an otherwise idle machine; on a busy one, with OpenMP's default spin-waiting, each
+    op waits for a descheduled thread (measured on the project's 2-core machine beside a training run:
+    an update with 2 threads took about 5x as long as with 1; with OMP_WAIT_POLICY=PASSIVE in the
+    environment, about as long). Restored to --torch-threads after each update and recorded in the
+    checkpoint and the policy config. There, 1 and 2 threads gave bit-identical updates; other
+    machines' kernels may split sums by thread count, so bit-exact resume is promised for the same
+    value only"""
+    channels_last: bool = True
+    """keep the CNN's parameters and the stored rollout images in channels-last memory layout: the same
+    network, about a fifth less CPU time per update on this project's CPU (the first conv's weight
+    gradient is ~3x cheaper); rounding differs from the default layout, so it is recorded, and a
+    checkpoint from before this field existed resumes in the default layout it was trained in"""
     output_dir: str | None = None
     """where logs, checkpoint and policy go (None: runs/<agent>-<task>-s<seed>-<time>)"""
     checkpoint_every: int = 50
@@ -148,9 +171,9 @@ class Args:
     eval_seed: int | None = None
     """seed of the evaluation episodes (None: seed + 1_000_000, never used by training episodes' seeding)"""
     resume: str | None = None
-    """continue from this checkpoint.pt; its Args are used (only --device, --torch-threads, --progress
-    and --total-timesteps may change, the last only if learning-rate annealing is off); logs, checkpoint
-    and policy go on in the checkpoint's own directory"""
+    """continue from this checkpoint.pt; its Args are used (only --device, --torch-threads,
+    --update-threads, --progress and --total-timesteps may change, the last only if learning-rate
+    annealing is off); logs, checkpoint and policy go on in the checkpoint's own directory"""
     progress: bool = True
     """show a tqdm progress bar"""
     stop_after_updates: int | None = None
@@ -159,7 +182,16 @@ class Args:
     """only measure the encoders' forward+backward samples/s side by side and exit"""
 
 
-RESUME_OVERRIDABLE = ("device", "torch_threads", "progress", "resume", "stop_after_updates")
+RESUME_OVERRIDABLE = (
+    "device",
+    "torch_threads",
+    "update_threads",
+    "progress",
+    "resume",
+    "stop_after_updates",
+)
+# what a checkpoint written before a field existed ran with (a resume continues the same numerics)
+LEGACY_DEFAULTS = {"update_threads": 1, "channels_last": False}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -199,6 +231,11 @@ def check_args(args: Args) -> None:
         v = getattr(args, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= 1, got {v!r}")
+    v = args.update_threads
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(
+            f"--update-threads: expected an integer >= 0 (0: one per usable core), got {args.update_threads!r}"
+        )
     if args.eval_every < 0:
         raise ValueError(
             f"--eval-every: expected an integer >= 0 (0: only at the end), got {args.eval_every}"
@@ -212,6 +249,27 @@ def check_args(args: Args) -> None:
         raise ValueError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
     if args.task not in TASK_IDS:
         raise ValueError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
+
+
+def update_thread_count(args: Args) -> int:
+    """``--update-threads`` as a number: 0 is one per CPU core this process may run on."""
+    if args.update_threads > 0:
+        return args.update_threads
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def restored_torch_settings():
+    """Give the caller back its torch thread count and deterministic-algorithms mode on the way out:
+    training sets both, and both are process-wide, so a library call must not leave them changed."""
+    threads = torch.get_num_threads()
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(deterministic, warn_only=warn_only)
 
 
 def episode_seed(seed: int, update: int) -> int:
@@ -322,7 +380,8 @@ class Agent(nn.Module):
     def get_action_and_value(self, x, action=None, generator: torch.Generator | None = None):
         hidden = self.encoder(x)
         logits = self.actor(hidden)
-        dist = torch.distributions.Categorical(logits=logits)
+        # logits from a linear layer are valid by construction: checking them is overhead in the rollout's loop
+        dist = torch.distributions.Categorical(logits=logits, validate_args=False)
         if action is None:
             action = torch.multinomial(dist.probs, 1, generator=generator).squeeze(-1)
         return action, dist.log_prob(action), dist.entropy(), self.critic(hidden).squeeze(-1)
@@ -530,7 +589,7 @@ def resolve_device(name: str) -> torch.device:
 
 def resumed_args(args: Args, ckpt: dict) -> Args:
     """The checkpoint's Args with the few fields a resume may change taken from the command line."""
-    saved = Args(**ckpt["args"])
+    saved = Args(**{**LEGACY_DEFAULTS, **ckpt["args"]})
     for f in fields(Args):
         if f.name in RESUME_OVERRIDABLE:
             setattr(saved, f.name, getattr(args, f.name))
@@ -661,7 +720,14 @@ def bench_encoders(args: Args, seconds: float = 3.0) -> dict[str, dict[str, floa
 def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None = None, env_fn=None) -> dict:
     """Train (or resume) one PPO run; returns a summary dict. ``belief_transform`` overrides
     ``args.belief_transform`` (PPO-Predict passes "argmax"); ``env_fn(args, num_envs)`` replaces
-    :func:`make_env` (a vector env with the same observation keys and next-step autoreset)."""
+    :func:`make_env` (a vector env with the same observation keys and next-step autoreset). The caller's
+    torch thread count and deterministic-algorithms mode are restored on return."""
+    with restored_torch_settings():
+        return train_session(args, agent_name, belief_transform, env_fn)
+
+
+def train_session(args: Args, agent_name: str, belief_transform: str | None, env_fn) -> dict:
+    """:func:`train`'s body; it sets process-wide torch settings, which :func:`train` restores."""
     ckpt = None
     if args.resume is not None:
         ckpt = load_checkpoint(args.resume)
@@ -673,6 +739,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
     batch_size = args.num_envs * args.num_steps
     num_updates = max(1, args.total_timesteps // batch_size)
     device = resolve_device(args.device)
+    update_threads = update_thread_count(args)
     torch.set_num_threads(args.torch_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     if args.output_dir is None:
@@ -688,10 +755,14 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
     num_actions = int(train_env.single_action_space.n)
     channels = input_channels(args.task, use_belief=True)
     config = policy_config(args, num_actions, channels, transform, agent_name)
+    config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
 
     torch.manual_seed(args.seed)
     model = Agent(len(channels), num_actions, args.encoder).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
+    if args.channels_last:  # the parameters' layout only: every conv then runs its channels-last kernel
+        model = model.to(memory_format=torch.channels_last)
+    # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     rng = np.random.default_rng(args.seed)
     start_update, global_step, wall_before = 1, 0, 0.0
     if ckpt is not None:
@@ -712,6 +783,8 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
 
     T, B = args.num_steps, args.num_envs
     obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
+    if args.channels_last:  # stored as the convs read them: no minibatch is reordered in the update
+        obs_buf = torch.zeros((T, B, 64, 64, len(channels)), device=device).permute(0, 1, 4, 2, 3)
     actions = torch.zeros((T, B), dtype=torch.long, device=device)
     logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
     terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
@@ -745,7 +818,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
         for t in range(T):
             obs_buf[t] = next_obs
             valid[t] = torch.as_tensor(~pending, device=device)
-            with torch.no_grad():
+            with torch.inference_mode():
                 action, logprob, _, value = model.get_action_and_value(next_obs)
             actions[t], logprobs[t], values[t] = action, logprob, value
             obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
@@ -768,7 +841,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
                 ep_ret[i], ep_len[i] = 0.0, 0
             pending = done
 
-        with torch.no_grad():
+        with torch.inference_mode():
             next_value = model.get_value(next_obs)
         advantages, returns = compute_gae(
             rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
@@ -780,6 +853,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
         b_adv, b_ret, b_val = advantages.reshape(-1), returns.reshape(-1), values.reshape(-1)
         clipfracs, approx_kl, old_approx_kl = [], torch.zeros(()), torch.zeros(())
         pg_loss = v_loss = entropy_loss = torch.zeros(())
+        torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
         for _epoch in range(args.update_epochs):
             order = rng.permutation(idx_valid)
             for mb in np.array_split(order, args.num_minibatches):
@@ -815,6 +889,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
                 optimizer.step()
             if args.target_kl is not None and approx_kl > args.target_kl:
                 break
+        torch.set_num_threads(args.torch_threads)
 
         y_pred, y_true = b_val[idx_valid].cpu().numpy(), b_ret[idx_valid].cpu().numpy()
         var_y = np.var(y_true)
@@ -860,6 +935,7 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
                     "optimizer": optimizer.state_dict(),
                     "torch_rng": torch.get_rng_state(),
                     "numpy_rng": json.dumps(rng.bit_generator.state),
+                    "update_threads_used": update_threads,
                 },
             )
             if update < num_updates:  # a usable policy at every boundary, should the run be stopped for good

@@ -22,7 +22,8 @@ Recurrent PPO details:
   sequences (minibatches of ``num_envs // num_minibatches`` environments x ``num_steps``) from it.
 * Everything else (GAE, advantage normalisation, clipped value loss, orthogonal initialisation,
   learning-rate annealing, gradient clipping, truncation bootstrapping, checkpoints, resume, export,
-  evaluation) is PPO-Belief's, imported from ``agents/ppo_belief.py``.
+  evaluation, and the CPU speed settings ``--torch-threads``, ``--update-threads`` and
+  ``--channels-last`` for the encoder) is PPO-Belief's, imported from ``agents/ppo_belief.py``.
 """
 
 from __future__ import annotations
@@ -115,7 +116,7 @@ class GRUAgent(nn.Module):
     def get_action_and_value(self, images, tactile, prev_action, hidden, episode_start, action=None):
         out, hidden = self.recur(self.step_inputs(images, tactile, prev_action), hidden, episode_start)
         logits = self.actor(out)
-        dist = torch.distributions.Categorical(logits=logits)
+        dist = torch.distributions.Categorical(logits=logits, validate_args=False)  # as in ppo_belief
         if action is None:
             action = torch.multinomial(dist.probs, 1).squeeze(-1)
         return action, dist.log_prob(action), dist.entropy(), self.critic(out).squeeze(-1), hidden
@@ -218,13 +219,20 @@ def evaluate_model(model, config, eval_env, episodes: int, seed: int, device) ->
 
 
 def train(args: Args) -> dict:
-    """Train (or resume) one PPO-GRU run; returns a summary dict."""
+    """Train (or resume) one PPO-GRU run; returns a summary dict. The caller's torch thread count and
+    deterministic-algorithms mode are restored on return."""
+    with pb.restored_torch_settings():
+        return train_session(args)
+
+
+def train_session(args: Args) -> dict:
+    """:func:`train`'s body; it sets process-wide torch settings, which :func:`train` restores."""
     ckpt = None
     if args.resume is not None:
         ckpt = pb.load_checkpoint(args.resume)
         if ckpt["agent"] != AGENT_NAME:
             raise ValueError(f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {AGENT_NAME}")
-        saved = Args(**ckpt["args"])
+        saved = Args(**{**pb.LEGACY_DEFAULTS, **ckpt["args"]})
         for name in pb.RESUME_OVERRIDABLE:
             setattr(saved, name, getattr(args, name))
         saved.output_dir = str(Path(args.resume).resolve().parent)  # as in pb.resumed_args
@@ -239,6 +247,7 @@ def train(args: Args) -> dict:
     batch_size = T * B
     num_updates = max(1, args.total_timesteps // batch_size)
     device = pb.resolve_device(args.device)
+    update_threads = pb.update_thread_count(args)
     torch.set_num_threads(args.torch_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
     if args.output_dir is None:
@@ -256,10 +265,14 @@ def train(args: Args) -> dict:
     channels = config["channels"]
     tactile_shape = tuple(train_env.single_observation_space["tactile"].shape)
     config["tactile_shape"] = list(tactile_shape)
+    config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
 
     torch.manual_seed(args.seed)
     model = build_agent(config).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5)
+    if args.channels_last:  # the encoder's convs run their channels-last kernels (see ppo_belief.Args)
+        model = model.to(memory_format=torch.channels_last)
+    # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     rng = np.random.default_rng(args.seed)
     start_update, global_step, wall_before = 1, 0, 0.0
     if ckpt is not None:
@@ -317,7 +330,7 @@ def train(args: Args) -> dict:
             prev_action = torch.where(episode_start, num_actions, prev_action)
             obs_buf[t], tac_buf[t], prev_buf[t], start_buf[t] = images, tactile, prev_action, episode_start
             valid[t] = torch.as_tensor(~pending, device=device)
-            with torch.no_grad():
+            with torch.inference_mode():
                 action, logprob, _, value, hidden = model.get_action_and_value(
                     images, tactile, prev_action, hidden, episode_start
                 )
@@ -344,7 +357,7 @@ def train(args: Args) -> dict:
             prev_action = action
             pending = done
 
-        with torch.no_grad():
+        with torch.inference_mode():
             images = pb.obs_to_tensor(obs_np, channels, "max", device)
             tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
             nxt_prev = torch.where(episode_start, num_actions, prev_action)
@@ -356,6 +369,7 @@ def train(args: Args) -> dict:
         envs_per_mb = B // args.num_minibatches
         clipfracs, approx_kl, old_approx_kl = [], torch.zeros(()), torch.zeros(())
         pg_loss = v_loss = entropy_loss = torch.zeros(())
+        torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
         for _epoch in range(args.update_epochs):
             env_order = rng.permutation(B)
             for k in range(args.num_minibatches):
@@ -400,6 +414,7 @@ def train(args: Args) -> dict:
                 optimizer.step()
             if args.target_kl is not None and approx_kl > args.target_kl:
                 break
+        torch.set_num_threads(args.torch_threads)
 
         elapsed = time.perf_counter() - t_start
         sps = steps_this_session / max(elapsed, 1e-9)
@@ -440,6 +455,7 @@ def train(args: Args) -> dict:
                     "optimizer": optimizer.state_dict(),
                     "torch_rng": torch.get_rng_state(),
                     "numpy_rng": json.dumps(rng.bit_generator.state),
+                    "update_threads_used": update_threads,
                 },
             )
             if update < num_updates:

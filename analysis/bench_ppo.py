@@ -4,7 +4,7 @@
     python -m analysis.bench_ppo --quick                             # under a minute
 
 Both train on the same vector env (``envs.make_vec``), with the same network and the same
-hyper-parameters, on the CPU with the same number of torch threads, in this one process:
+hyper-parameters, on the CPU, in this one process:
 
 * PPO-Belief is its own ``train`` function, unchanged: its network, rollout (next-step autoreset),
   GAE and PPO update, with its TensorBoard logging; periodic evaluation and intermediate checkpoints
@@ -31,6 +31,18 @@ env's own ``step`` time, the rest of the rollout (policy forward, buffers, info 
 update (everything between two rollouts), and counts the process's CPU time of each iteration (the
 other agent's thread is blocked meanwhile), whose ratio ``ppo_vs_sb3_cpu_speedup`` depends less on
 how much of the machine other processes take.
+
+Threads and layout: what each agent does by default. SB3 gets the torch thread count a user has by
+default, this process's (torch's default: one per core, or ``OMP_NUM_THREADS``), for its whole run
+(``--sb3-threads`` to set it). PPO-Belief uses its own thread policy, ``--torch-threads`` for the
+rollout's forwards (where the env's MuJoCo threads need the cores) and ``--update-threads`` for the
+update (where nothing else runs); its defaults are 1 and 1, and ``--update-threads 0`` gives its update
+every core. Its CNN is channels-last (``--channels-last``, its default; ``--no-channels-last`` measures
+without). Where PPO-Belief is faster through these, that is its design, not a different network or
+different hyper-parameters; the JSON records both agents' settings (``threads``) and the thread counts
+seen in each agent's thread at every env step (``threads_seen_in_rollouts``): since the two agents take
+turns in threads of one process and torch's thread count is partly process-wide, each agent's setting
+is re-applied at the start of each of its turns.
 
 Only ratios of figures measured here mean anything on a shared machine.
 """
@@ -123,12 +135,24 @@ class IterationClock:
     called: the update is over), the seconds inside the env's ``step`` and the transitions.
 
     With ``turns``, each iteration boundary hands the turn to the other loop and waits for it to come
-    back; the waiting lies between one iteration's end and the next one's start, outside both."""
+    back; the waiting lies between one iteration's end and the next one's start, outside both. Then
+    ``on_turn()`` runs in this loop's thread: torch's thread count is partly process-wide (a thread
+    that has not run a parallel op yet takes the last value set anywhere), so each loop re-applies its
+    own setting whenever its turn begins, and the other loop's setting never leaks into its turn."""
 
-    def __init__(self, num_envs: int, num_steps: int, next_step_autoreset: bool, name: str = "", turns=None):
+    def __init__(
+        self,
+        num_envs: int,
+        num_steps: int,
+        next_step_autoreset: bool,
+        name: str = "",
+        turns=None,
+        on_turn=None,
+    ):
         self.num_envs, self.num_steps = num_envs, num_steps
         self.next_step_autoreset = next_step_autoreset
-        self.name, self.turns = name, turns
+        self.name, self.turns, self.on_turn = name, turns, on_turn
+        self.threads_seen: set[int] = set()  # torch's thread count in this loop's thread at each step
         self.steps = 0
         self.starts: list[float] = []
         self.cpu_starts: list[float] = []
@@ -156,6 +180,8 @@ class IterationClock:
                 if self.steps > 0:
                     self.turns.pass_on(self.name)
                 self.turns.wait(self.name)
+                if self.on_turn is not None:
+                    self.on_turn()
                 now = time.perf_counter()
             self.starts.append(now)
             self.cpu_starts.append(time.process_time())
@@ -163,6 +189,10 @@ class IterationClock:
             self.env_cpu_s.append(0.0)
             self.transitions.append(0)
             self.vector_steps.append(0)
+        if self.turns is not None:
+            import torch
+
+            self.threads_seen.add(torch.get_num_threads())
         self.cpu_t0 = time.process_time()
         return now
 
@@ -544,6 +574,13 @@ DIFFERENCES = [
     "later)",
     "belief rescaling: PPO-Belief rescales once when it stores a step; SB3's extractor rescales at every "
     "forward (the update's minibatches too)",
+    "memory layout: PPO-Belief keeps its CNN's parameters channels-last (its --channels-last default; "
+    "same network and outputs up to rounding); SB3 keeps torch's default layout",
+    "optimiser: PPO-Belief's Adam steps all parameters at once (foreach=True, the same numbers); SB3's Adam "
+    "loops over them (torch's CPU default)",
+    "threads: PPO-Belief runs its rollout with --torch-threads and its update, where no env runs, with "
+    "--update-threads (see 'threads'); SB3 runs with one setting throughout, the process's default "
+    "unless --sb3-threads says otherwise",
 ]
 
 
@@ -657,7 +694,10 @@ def ppo_throughput(
     updates: int = 18,
     warmup: int = 1,
     seed: int = 1,
-    torch_threads: int = 1,
+    torch_threads: int | None = None,
+    update_threads: int | None = None,
+    channels_last: bool | None = None,
+    sb3_threads: int | None = None,
     log=print,
     **ppo_overrides,
 ) -> dict:
@@ -667,12 +707,21 @@ def ppo_throughput(
     take turns, one iteration each (A B A B ...), and the ``updates`` iterations after the warm-up are
     timed (the last one only starts, closing the window). ``ppo_overrides`` go to PPO-Belief's
     ``Args`` (``num_envs``, ``num_steps``, ``num_minibatches``, ...) and from there to SB3's PPO.
-    Returns a JSON-able dict (see the module docstring)."""
+    ``torch_threads``, ``update_threads`` and ``channels_last`` are PPO-Belief's own settings (None: its
+    defaults); ``sb3_threads`` is SB3's torch thread count for its whole run (None: this process's
+    current count, torch's default unless the caller changed it: what an SB3 user gets). Returns a
+    JSON-able dict (see the module docstring)."""
     require_sb3()
-    for name, v in (("updates", updates), ("torch_threads", torch_threads)):
+    for name, v, low in (
+        ("updates", updates, 1),
+        ("torch_threads", torch_threads, 1),
+        ("update_threads", update_threads, 0),
+        ("sb3_threads", sb3_threads, 1),
+    ):
         require(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-            f"{name}: expected an integer >= 1, got {v!r}",
+            (v is None and name != "updates")
+            or (isinstance(v, int) and not isinstance(v, bool) and v >= low),
+            f"{name}: expected an integer >= {low}, got {v!r}",
         )
     require(isinstance(warmup, int) and warmup >= 0, f"warmup: expected an integer >= 0, got {warmup!r}")
     import torch
@@ -689,8 +738,23 @@ def ppo_throughput(
         not unknown, f"ppo_throughput: unknown settings {unknown}; expected some of {list(SHARED_SETTINGS)}"
     )
     iterations = warmup + updates + 1
-    base = ppo_args(task, scene, seed, torch_threads=torch_threads, **ppo_overrides)
+    own = {  # PPO-Belief's settings that SB3 has no counterpart of
+        k: v
+        for k, v in (
+            ("torch_threads", torch_threads),
+            ("update_threads", update_threads),
+            ("channels_last", channels_last),
+        )
+        if v is not None
+    }
+    base = ppo_args(task, scene, seed, **own, **ppo_overrides)
     ppo_belief.check_args(base)
+    thread_counts = {
+        "ppo_belief_rollout": base.torch_threads,
+        "ppo_belief_update": ppo_belief.update_thread_count(base),
+        "sb3": torch.get_num_threads() if sb3_threads is None else sb3_threads,
+        "process_default": torch.get_num_threads(),
+    }
     T, B = base.num_steps, base.num_envs
     channels = ppo_belief.input_channels(task)
     env_id = ppo_belief.TASK_IDS[task]
@@ -700,7 +764,6 @@ def ppo_throughput(
 
     threads_before = torch.get_num_threads()
     deterministic_before = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(torch_threads)
     # PPO-Belief's train() switches this on for the process: on for both from the start
     torch.use_deterministic_algorithms(True, warn_only=True)
 
@@ -714,8 +777,24 @@ def ppo_throughput(
 
     names = ["ppo_belief", "sb3"] if seed % 2 else ["sb3", "ppo_belief"]
     turns = Turns(names)
-    clock_a = IterationClock(B, T, next_step_autoreset=True, name="ppo_belief", turns=turns)
-    clock_b = IterationClock(B, T, next_step_autoreset=False, name="sb3", turns=turns)
+    # each agent's thread setting holds during its own turns only (see IterationClock): a turn starts
+    # inside PPO-Belief's rollout, which runs with its --torch-threads (its update sets its own)
+    clock_a = IterationClock(
+        B,
+        T,
+        next_step_autoreset=True,
+        name="ppo_belief",
+        turns=turns,
+        on_turn=lambda: torch.set_num_threads(thread_counts["ppo_belief_rollout"]),
+    )
+    clock_b = IterationClock(
+        B,
+        T,
+        next_step_autoreset=False,
+        name="sb3",
+        turns=turns,
+        on_turn=lambda: torch.set_num_threads(thread_counts["sb3"]),
+    )
     env_a = clocked(envs.make_vec(env_id, B, autoreset_mode=AutoresetMode.NEXT_STEP, **env_kwargs), clock_a)
     eval_a = clocked(
         envs.make_vec(env_id, 1, autoreset_mode=AutoresetMode.NEXT_STEP, **env_kwargs),
@@ -731,7 +810,7 @@ def ppo_throughput(
             task,
             scene,
             seed,
-            torch_threads=torch_threads,
+            **own,
             total_timesteps=iterations * T * B,
             eval_every=0,
             final_eval_episodes=1,
@@ -748,7 +827,7 @@ def ppo_throughput(
         ppo_belief.train(a, env_fn=env_fn)
 
     def train_sb3() -> None:
-        torch.set_num_threads(torch_threads)
+        torch.set_num_threads(thread_counts["sb3"])
         model = PPO(
             "MultiInputPolicy",
             VecMonitor(adapter),
@@ -863,8 +942,14 @@ def ppo_throughput(
             name: [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in it.items()} for it in its]
             for name, its in per.items()
         },
+        "threads": thread_counts,
+        "threads_seen_in_rollouts": {
+            "ppo_belief": sorted(clock_a.threads_seen),
+            "sb3": sorted(clock_b.threads_seen),
+        },
+        "ppo_belief_channels_last": base.channels_last,
         "differences": DIFFERENCES,
-        "machine": machine(torch_threads),
+        "machine": machine(thread_counts["process_default"]),
         "load_average_start": load_start,
         "load_average_end": load_average(),
         "seconds": round(time.perf_counter() - t_start, 1),
@@ -885,6 +970,17 @@ def bench_section(quick: bool = False, log=print) -> dict:
         return {"skipped": str(err)}
 
 
+def thread_sentence(result: dict) -> str:
+    """The agents' thread settings and layouts, in words (for the output and BENCHMARKS.md)."""
+    th = result["threads"]
+    layout = "channels-last" if result["ppo_belief_channels_last"] else "torch's default"
+    return (
+        f"Torch threads: PPO-Belief {th['ppo_belief_rollout']} in its rollout and {th['ppo_belief_update']} "
+        f"in its update (its thread policy), SB3 {th['sb3']} throughout (this process's default: "
+        f"{th['process_default']}); PPO-Belief's CNN memory layout: {layout}, SB3's: torch's default."
+    )
+
+
 def markdown_lines(result: dict) -> list[str]:
     """BENCHMARKS.md's section for a :func:`ppo_throughput` (or :func:`bench_section`) result."""
     lines = ["## PPO-Belief against Stable-Baselines3 PPO", ""]
@@ -898,8 +994,8 @@ def markdown_lines(result: dict) -> list[str]:
         f"{hp['num_minibatches']} minibatches, the same hyper-parameters: "
         f"{'all' if result['hyperparameters_match'] else 'NOT all'} equal) with the same network "
         f"({net['ppo_belief_parameters']:,} parameters each, the same outputs for the same weights), on the "
-        f"CPU with {result['machine']['torch_threads']} torch thread(s), taking turns one training iteration "
-        f"each in one process. Medians over {result['updates']} timed iterations each; steps are the "
+        f"CPU, taking turns one training iteration each in one process. {thread_sentence(result)} Medians "
+        f"over {result['updates']} timed iterations each; steps are the "
         "transitions each learns from. Load average "
         f"{result['load_average_start']} at the start, {result['load_average_end']} at the end.",
         "",
@@ -942,8 +1038,14 @@ class Args:
     """sub-environments of the vector env (PPO-Belief's default)"""
     num_steps: int = 64
     """steps per sub-environment per rollout (PPO-Belief's default)"""
-    torch_threads: int = 1
-    """torch intra-op threads, the same for both (PPO-Belief's default)"""
+    torch_threads: int | None = None
+    """PPO-Belief's --torch-threads, its rollout's torch threads (None: its default)"""
+    update_threads: int | None = None
+    """PPO-Belief's --update-threads, its update's torch threads (None: its default; 0: every usable core)"""
+    channels_last: bool = True
+    """PPO-Belief's --channels-last, its default (--no-channels-last: measure it without)"""
+    sb3_threads: int | None = None
+    """SB3's torch threads for its whole run (None: this process's, torch's default: what an SB3 user gets)"""
     seed: int = 1
     """seed of both runs' networks and first episodes (odd: PPO-Belief goes first, even: SB3)"""
     quick: bool = False
@@ -963,6 +1065,9 @@ def main(args: Args) -> dict:
         warmup=args.warmup,
         seed=args.seed,
         torch_threads=args.torch_threads,
+        update_threads=args.update_threads,
+        channels_last=args.channels_last,
+        sb3_threads=args.sb3_threads,
         num_envs=args.num_envs,
         num_steps=args.num_steps,
     )
@@ -976,6 +1081,7 @@ def main(args: Args) -> dict:
         f"{'met' if result['meets_target'] else 'NOT met'})\n"
         f"per CPU second (process time): PPO-Belief {result['ppo_belief_cpu_sps']:.1f}, SB3 "
         f"{result['sb3_ppo_cpu_sps']:.1f} steps, speedup {result['ppo_vs_sb3_cpu_speedup']:.3f}x\n"
+        f"{thread_sentence(result)}\n"
         f"median seconds per iteration: {profile}\nload average {result['load_average_start']} -> "
         f"{result['load_average_end']}"
     )

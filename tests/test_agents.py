@@ -107,7 +107,7 @@ def test_short_ppo_run_learns_the_toy_task(tmp_path):
     assert out["success_rate"] >= out["random_success_rate"] + 0.3
 
 
-def _fresh_vs_resumed(tmp_path, module, extra=()):
+def _fresh_vs_resumed(tmp_path, module, extra=(), resume_extra=()):
     common = (
         "--total-timesteps 96 --num-envs 2 --num-steps 16 --num-minibatches 2 --checkpoint-every 1 "
         "--eval-every 0 --final-eval-episodes 2 --no-progress --seed 7 --max-steps 6"
@@ -115,15 +115,20 @@ def _fresh_vs_resumed(tmp_path, module, extra=()):
     module.main([*common, "--output-dir", str(tmp_path / "a")])
     module.main([*common, "--output-dir", str(tmp_path / "b"), "--stop-after-updates", "1"])
     first = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
-    module.main(["--resume", str(tmp_path / "b" / "checkpoint.pt"), "--no-progress"])
+    module.main(["--resume", str(tmp_path / "b" / "checkpoint.pt"), "--no-progress", *resume_extra])
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
     return first, a, b
 
 
-@pytest.mark.parametrize("module", [pb, ppo_gru], ids=["ppo_belief", "ppo_gru"])
-def test_resume_continues_bit_exactly(tmp_path, module):
-    first, a, b = _fresh_vs_resumed(tmp_path, module)
+@pytest.mark.parametrize(
+    "module, extra",
+    [(pb, ()), (ppo_gru, ()), (pb, ("--update-threads", "2"))],
+    ids=["ppo_belief", "ppo_gru", "ppo_belief-update-threads-2"],
+)
+def test_resume_continues_bit_exactly(tmp_path, module, extra):
+    # --update-threads may change on resume, so the resumed session is given the same value again
+    first, a, b = _fresh_vs_resumed(tmp_path, module, extra, resume_extra=extra)
     assert first["update"] == 1 and a["update"] == b["update"] == 3
     assert a["global_step"] == b["global_step"]
     # training moved the weights after the checkpoint, and the resumed run moved them identically

@@ -192,3 +192,29 @@ def test_quick_json_has_the_keys(tmp_path):
     md = "\n".join(bench_ppo.markdown_lines(on_disk))
     assert f"{on_disk['ppo_belief_sps']:.1f}" in md and f"{on_disk['sb3_ppo_sps']:.1f}" in md
     assert f"{on_disk['ppo_vs_sb3_speedup']:.2f}x" in md
+
+
+def test_each_agent_trains_with_its_own_thread_setting_in_its_own_turns():
+    """The agents take turns in threads of one process, and torch's thread count is partly process-wide:
+    at every env step of each agent's rollout its own setting holds, never the other's."""
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    before = torch.get_num_threads()
+    result = bench_ppo.ppo_throughput(
+        updates=2,
+        warmup=0,
+        num_envs=2,
+        num_steps=8,
+        torch_threads=1,
+        update_threads=2,
+        sb3_threads=2,
+        log=lambda s: None,
+    )
+    assert torch.get_num_threads() == before
+    assert result["threads"]["ppo_belief_rollout"] == 1 and result["threads"]["ppo_belief_update"] == 2
+    assert result["threads"]["sb3"] == 2 and result["threads"]["process_default"] == before
+    assert result["threads_seen_in_rollouts"] == {"ppo_belief": [1], "sb3": [2]}
+    assert result["ppo_belief_channels_last"] is True
+    md = "\n".join(bench_ppo.markdown_lines(result))
+    assert "PPO-Belief 1 in its rollout and 2 in its update" in md and "SB3 2 throughout" in md
