@@ -6,7 +6,8 @@
 Without ``--checkpoint`` the shipped policy ``<agent>-<task>`` (``agents/pretrained/``) is used;
 ``--checkpoint`` takes an exported policy directory (``runs/<run>/policy``), its ``config.json``, or a
 training ``checkpoint.pt`` (read with ``torch.load(weights_only=True)``). ``random-belief`` needs no
-weights: uniform random actions, the belief filter deciding success.
+weights: uniform random actions, the belief filter deciding success. ``scripted`` (drawer only) is the
+reference that reads the true handle position and goes straight to it (``agents/scripted_drawer.py``).
 
 Actions: a trained policy *samples* from its action distribution (with its own generator, seeded by
 ``--seed``, so a run is reproducible); ``--deterministic`` takes the argmax instead. A deterministic
@@ -45,11 +46,12 @@ from typing import Literal, get_args
 import numpy as np
 
 from agents.random_belief import RandomBeliefPolicy
+from agents.scripted_drawer import ScriptedDrawerPolicy
 from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import ArgumentError, require, run
 
 PROG = "python -m analysis.evaluate"
-Agent = Literal["ppo-belief", "ppo-predict", "ppo-gru", "random-belief"]
+Agent = Literal["ppo-belief", "ppo-predict", "ppo-gru", "random-belief", "scripted"]
 Task = Literal["localization", "navigation", "drawer"]
 Scene = Literal["uncluttered", "cluttered", "mesh"]
 TASK_IDS = {
@@ -58,6 +60,7 @@ TASK_IDS = {
     "drawer": "DrawerOpening-v0",
 }
 AGENTS = get_args(Agent)
+WEIGHTLESS = ("random-belief", "scripted")  # agents evaluated without a trained policy
 NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
 
 
@@ -258,7 +261,8 @@ def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
 @dataclasses.dataclass
 class Args:
     agent: Agent
-    """which agent: a trained PPO variant, or random-belief (no weights)"""
+    """which agent: a trained PPO variant, random-belief (no weights), or scripted (drawer only: knows the
+    true displacement)"""
     task: Task
     """which task (the drawer has five actions)"""
     episodes: int
@@ -301,7 +305,11 @@ def check_args(a: Args) -> None:
         a.task != "drawer" or a.scene == "uncluttered",
         "--scene: the drawer task has no scene presets (leave --scene at its default)",
     )
-    require(a.agent != "random-belief" or a.checkpoint is None, "--checkpoint: random-belief has no weights")
+    require(a.agent not in WEIGHTLESS or a.checkpoint is None, f"--checkpoint: {a.agent} has no weights")
+    require(
+        a.agent != "scripted" or a.task == "drawer",
+        f"--agent scripted: the scripted reference exists for the drawer task only, not {a.task}",
+    )
 
 
 def run_evaluation(a: Args) -> dict:
@@ -311,6 +319,8 @@ def run_evaluation(a: Args) -> dict:
 
     if a.agent == "random-belief":
         policy = RandomBeliefPolicy(NUM_ACTIONS[a.task], seed=a.seed, task=a.task)
+    elif a.agent == "scripted":
+        policy = None  # it reads its plans from the env, made below
     else:
         try:
             policy = load_policy(
@@ -330,6 +340,8 @@ def run_evaluation(a: Args) -> dict:
     if a.task != "drawer":
         kwargs["scene"] = a.scene
     env = envs.make_vec(TASK_IDS[a.task], a.num_envs, **kwargs)
+    if policy is None:
+        policy = ScriptedDrawerPolicy(env)
     meta = {
         "agent": a.agent,
         "task": a.task,

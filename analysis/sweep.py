@@ -8,8 +8,9 @@
 Jobs. One *train* job per (agent, task, seed) runs the agent's file (``agents/<agent>.py``) on
 uncluttered scenes (the paper's protocol) into ``train/<agent>/<task>/s<seed>/``; one *eval* job per
 (agent, task, seed, scene, noise level) runs ``analysis.evaluate`` on that run's exported policy (or,
-with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief`` has no
-weights, so it has no train job and one eval job per cell. Every eval job uses the same evaluation
+with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief`` and
+``scripted`` (the drawer's reference that reads the true displacement) have no weights, so they have
+no train job and one eval job per cell. Every eval job uses the same evaluation
 seed (``--eval-seed``, default above every 31-bit training-episode seed, so never a training seed).
 Policies are trained noise-free; the noise levels of ``--transition-noise`` / ``--observation-noise``
 are applied at evaluation only.
@@ -24,7 +25,7 @@ job stops the sweep (its log is named); run the same command again to go on.
 Results tree (read by ``paper_figures/make_all.py``)::
 
     <results>/train/<agent>/<task>/s<seed>/{policy/, curve.json, checkpoint.pt, events.out.tfevents.*}
-    <results>/eval/<agent>/<task>/<policy>/<scene>_tn<n_t>_on<sigma>.json     policy: s<seed>|shipped|random
+    <results>/eval/<agent>/<task>/<policy>/<scene>_tn<n_t>_on<sigma>.json     policy: s<seed>|shipped|random|scripted
     <results>/logs/<job>.log
 
 ``checkpoint.pt`` and the TensorBoard events are large and not meant to be committed; ``curve.json``
@@ -50,7 +51,7 @@ from typing import Annotated, Literal, get_args
 
 import tyro
 
-from analysis.evaluate import AGENTS, TASK_IDS, Agent, Scene, Task
+from analysis.evaluate import AGENTS, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
 from tactile_bayes.cli import ArgumentError, require, run
 
 PROG = "python -m analysis.sweep"
@@ -74,7 +75,7 @@ class Job:
     kind: str  # "train" or "eval"
     agent: str
     task: str
-    seed: int | None = None  # the training seed; None: the shipped policy (or random-belief)
+    seed: int | None = None  # the training seed; None: the shipped policy (or a weightless agent)
     scene: str = "uncluttered"
     transition_noise: float = 0.0
     observation_noise: float = 0.0
@@ -83,6 +84,8 @@ class Job:
     def policy_tag(self) -> str:
         if self.agent == "random-belief":
             return "random"
+        if self.agent == "scripted":
+            return "scripted"
         return "shipped" if self.seed is None else f"s{self.seed}"
 
     @property
@@ -168,7 +171,9 @@ def build_jobs(
     trains, evals = [], []
     for agent in agents:
         for task in tasks:
-            if agent == "random-belief":
+            if agent == "scripted" and task != "drawer":
+                continue  # the scripted reference exists for the drawer only
+            if agent in WEIGHTLESS:
                 policy_seeds = [None]
             elif source == "shipped":
                 policy_seeds = [None]
@@ -306,7 +311,7 @@ def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
         "--transition-noise", str(job.transition_noise), "--observation-noise", str(job.observation_noise),
         "--num-envs", str(budget.eval_num_envs), "--no-progress", "--json", str(eval_path(results, job)),
     ]  # fmt: skip
-    if job.seed is not None and job.agent != "random-belief":  # a policy this sweep trained
+    if job.seed is not None and job.agent not in WEIGHTLESS:  # a policy this sweep trained
         cmd += ["--checkpoint", str(train_dir(results, job.agent, job.task, job.seed) / "policy")]
     return cmd
 
@@ -397,7 +402,8 @@ def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None 
 @dataclass
 class Args:
     agents: tuple[Agent, ...]
-    """agents to train (except random-belief, which has no weights) and evaluate"""
+    """agents to train (except random-belief and scripted, which have no weights) and evaluate; scripted
+    (the drawer reference that knows the displacement) is run on the drawer task only"""
     tasks: tuple[Task, ...]
     """tasks to train and evaluate on"""
     seeds: tuple[int, ...] = (1,)

@@ -51,6 +51,7 @@ AGENT_LABELS = {
     "ppo-gru": "PPO-GRU",
     "random-belief": "Random-Belief",
 }
+DRAWER_LABELS = {**AGENT_LABELS, "scripted": "Scripted (knows the displacement)"}
 COLORS = {"ppo-belief": "C0", "ppo-predict": "C1", "ppo-gru": "C2", "random-belief": "0.5"}
 SCENES = sweep.SCENES
 TRANSITION_NOISES = (0.01, 0.05, 0.1, 0.2)
@@ -95,7 +96,7 @@ PLAN = [
      "--scenes", *SCENES],
     ["--agents", "ppo-belief", "--tasks", "localization", "navigation", "--seeds", "1",
      "--transition-noise", *map(str, TRANSITION_NOISES), "--observation-noise", *map(str, OBSERVATION_NOISES)],
-    ["--agents", *AGENT_LABELS, "--tasks", "drawer", "--seeds", "1", "2", "3"],
+    ["--agents", *DRAWER_LABELS, "--tasks", "drawer", "--seeds", "1", "2", "3"],
 ]  # fmt: skip
 
 
@@ -228,13 +229,17 @@ def table3(evals) -> str:
 
 def table_drawer(evals) -> str:
     rows, kinds = [], set()
-    for agent, label in AGENT_LABELS.items():
+    for agent, label in DRAWER_LABELS.items():
         c = cell(evals, agent, "drawer", key="success_rate")
         rows.append([label, fmt_ours(c, 3)])
         for e in evals:
             if e["agent"] == agent and e["task"] == "drawer":
                 kinds |= set(e.get("success_by_handle", {}))
-    text = "# Drawer opening\n\nOpening rate ± binomial standard error (the paper gives no drawer table).\n\n"
+    text = (
+        "# Drawer opening\n\nOpening rate ± binomial standard error (the paper gives no drawer table). The "
+        "scripted reference reads the true displacement and moves straight to the handle: the rate an "
+        "agent that localised the handle perfectly could reach.\n\n"
+    )
     text += md_table(["agent", "opening rate (ours)"], rows)
     if not kinds:
         return text + (
@@ -242,7 +247,7 @@ def table_drawer(evals) -> str:
         )
     header = ["agent"] + sorted(kinds)
     hrows = []
-    for agent, label in AGENT_LABELS.items():
+    for agent, label in DRAWER_LABELS.items():
         per = [e.get("success_by_handle", {}) for e in evals if e["agent"] == agent and e["task"] == "drawer"]
         row = [label]
         for kind in sorted(kinds):

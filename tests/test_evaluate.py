@@ -12,7 +12,9 @@ import torch
 import envs
 from agents import ppo_belief as pb
 from agents import ppo_gru, pretrained
+from agents.scripted_drawer import ScriptedDrawerPolicy
 from analysis import evaluate as ev
+from analysis import sweep
 from envs import drawer_sim as ds
 
 KEYS = [
@@ -114,6 +116,30 @@ def test_drawer_evaluation_breaks_success_down_by_handle_type():
     assert sum(p["episodes"] for p in per.values()) == 12
     hits = sum(p["success_rate"] * p["episodes"] for p in per.values())
     assert hits == pytest.approx(12 * res["success_rate"])
+
+
+def test_scripted_drawer_reference_opens_most_drawers_and_random_does_not():
+    # the reference reads the truth, so it must open nearly every drawer; a broken plan (wrong lattice
+    # point, plan read before the autoreset, a missing GRASP) drops it towards Random-Belief's ~6 %
+    env = envs.make_vec("DrawerOpening-v0", 4)
+    scripted = ev.evaluate(ScriptedDrawerPolicy(env), env, episodes=24, seed=31, progress=False)
+    rand = ev.evaluate(ev.RandomBeliefPolicy(5, seed=1), env, episodes=24, seed=31, progress=False)
+    env.close()
+    assert scripted["success_rate"] >= 0.8 > rand["success_rate"] + 0.4
+    assert scripted["episodes"] == 24 and set(scripted["success_by_handle"]) <= set(ds.HANDLE_KINDS)
+    single = gym.make("DrawerOpening-v0")
+    one = ev.evaluate(ScriptedDrawerPolicy(single), single, episodes=4, seed=31, progress=False)
+    assert one["success_rate"] >= 0.75
+
+
+def test_scripted_reference_is_refused_off_the_drawer_and_without_a_drawer_env(capsys):
+    with pytest.raises(SystemExit):
+        ev.main("--agent scripted --task localization --episodes 2 --seed 0 --no-progress".split())
+    assert "drawer task only" in capsys.readouterr().err
+    with pytest.raises(TypeError, match="DrawerOpening-v0"):
+        ScriptedDrawerPolicy(object())
+    jobs = sweep.build_jobs(["scripted"], ["localization", "drawer"], [1])
+    assert [j.name for j in jobs] == ["eval-scripted-drawer-scripted-uncluttered-tn0-on0"]
 
 
 def test_evaluate_accepts_a_single_environment_and_a_user_scene(tmp_path):
