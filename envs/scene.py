@@ -70,6 +70,10 @@ def _finite_number(value, what: str) -> float:
 
 
 def _position(position, what: str) -> tuple[float, float]:
+    if type(position) is tuple and len(position) == 2 and all(type(v) is float for v in position):
+        if not all(math.isfinite(v) for v in position):
+            raise ValueError(f"{what}.position: expected finite values, got {list(position)}")
+        return position
     try:
         arr = np.asarray(position, dtype=np.float64)
     except (TypeError, ValueError) as err:
@@ -107,10 +111,13 @@ class Primitive:
     def __post_init__(self):
         if not isinstance(self.type, str) or self.type not in PRIMITIVE_TYPES:
             raise ValueError(f"Primitive.type: expected one of {PRIMITIVE_TYPES}, got {self.type!r}")
-        try:
-            size = tuple(float(s) for s in np.atleast_1d(np.asarray(self.size, dtype=np.float64)))
-        except (TypeError, ValueError) as err:
-            raise TypeError(f"Primitive({self.type}).size: expected numbers, got {self.size!r}") from err
+        size = self.size
+        # the presets draw a tuple of Python floats every episode: nothing to convert then
+        if type(size) is not tuple or not all(type(s) is float for s in size):
+            try:
+                size = tuple(float(s) for s in np.atleast_1d(np.asarray(self.size, dtype=np.float64)))
+            except (TypeError, ValueError) as err:
+                raise TypeError(f"Primitive({self.type}).size: expected numbers, got {self.size!r}") from err
         n = _SIZE_COUNT[self.type]
         if len(size) != n:
             raise ValueError(
@@ -158,14 +165,17 @@ class Primitive:
     @property
     def footprint_radius(self) -> float:
         """Radius of a circle around ``position`` that contains its footprint, metres."""
-        s = self.size
-        if self.type == "box":
-            return math.hypot(s[0], s[1])
-        if self.type == "capsule":
-            return s[1] + s[0]
-        if self.type == "ellipsoid":
-            return max(s[0], s[1])
-        return s[0]
+        return _primitive_footprint(self.type, self.size)
+
+
+def _primitive_footprint(kind: str, s: tuple[float, ...]) -> float:
+    if kind == "box":
+        return math.hypot(s[0], s[1])
+    if kind == "capsule":
+        return s[1] + s[0]
+    if kind == "ellipsoid":
+        return max(s[0], s[1])
+    return s[0]
 
 
 @dataclass(frozen=True)
@@ -226,8 +236,12 @@ class MeshObject:
 
     @property
     def footprint_radius(self) -> float:
-        v = np.asarray(self.asset.mesh.vertices)[:, :2] * self.scale
-        return float(np.sqrt((v**2).sum(axis=1)).max())
+        return _mesh_footprint(self.asset, self.scale)
+
+
+def _mesh_footprint(asset, scale: float) -> float:
+    v = np.asarray(asset.mesh.vertices)[:, :2] * scale
+    return float(np.sqrt((v**2).sum(axis=1)).max())
 
 
 def _resolve_mesh(mesh):
@@ -391,16 +405,17 @@ def _draw_scene(preset: str, rng: np.random.Generator) -> Scene:
         for k in names:
             asset = meshes.load_mesh(meshes.MESH_NAMES[int(k)])
             yaw = float(rng.uniform(-math.pi, math.pi))
-            probe = MeshObject(mesh=asset, position=(0.0, 0.0), yaw=yaw, _asset=asset)
-            x, y = _place(rng, probe.footprint_radius, placed)
-            placed.append((x, y, probe.footprint_radius))
+            # the footprint does not turn with the yaw: no object is needed to know it
+            radius = _mesh_footprint(asset, 1.0)
+            x, y = _place(rng, radius, placed)
+            placed.append((x, y, radius))
             objects.append(MeshObject(mesh=asset, position=(x, y), yaw=yaw, _asset=asset))
         return Scene(objects=tuple(objects))
     for _ in range(n):
         kind, size = _sample_primitive(rng)
         yaw = float(rng.uniform(-math.pi, math.pi))
-        probe = Primitive(kind, size, (0.0, 0.0), yaw)
-        x, y = _place(rng, probe.footprint_radius, placed)
-        placed.append((x, y, probe.footprint_radius))
+        radius = _primitive_footprint(kind, size)
+        x, y = _place(rng, radius, placed)
+        placed.append((x, y, radius))
         objects.append(Primitive(kind, size, (x, y), yaw))
     return Scene(objects=tuple(objects))

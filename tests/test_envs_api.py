@@ -334,8 +334,15 @@ def test_unstable_physics_ends_the_episode_with_sim_error(tmp_path, monkeypatch)
     np.testing.assert_array_equal(obs["belief"], obs0["belief"])  # the last valid belief
     with pytest.raises(RuntimeError):
         env.step(EAST)
-    env.reset(seed=1)  # a new episode builds a new model
-    assert (env.unwrapped.model.dof_damping >= 0).all()
+    # the model is the environment's, re-placed every episode (edits to it persist): undo the edit
+    from envs.sim import FINGER_DAMPING
+
+    for i in range(2):
+        m.dof_damping[m.joint(f"finger{i}_hinge").dofadr[0]] = FINGER_DAMPING
+    env.reset(seed=1)
+    assert env.unwrapped.model is m
+    obs, reward, term, trunc, info = env.step(EAST)
+    assert "sim_error" not in info and np.isfinite(obs["tactile"]).all()
 
 
 def test_degenerate_filter_update_truncates_with_filter_error():

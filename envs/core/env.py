@@ -132,6 +132,8 @@ class TaskEnv(CoreAccess, gym.Env):
 
     @property
     def model(self) -> mujoco.MjModel:
+        """The episode's MjModel. A scene preset compiles it once and re-places its objects every episode
+        (see ``envs.sim.placement``), so edits to it persist into later episodes."""
         return self._core.rows[0].model
 
     @property

@@ -558,16 +558,24 @@ class Core:
         readings = out[:, self.sample_idx[:, :, None], qv_idx]
         err_px = max_error_px(task.tracking_error(out, base, cmd), self.pitch)
         failures = rollout_failures(out, states0[:, 0], err_px, sim.MAX_TRACKING_ERROR_PX)
-        sigma = self.observation_noise
-        for j, i in enumerate(movers):
+        ok = [j for j in range(n_act) if failures[j] is None]
+        for j in range(n_act):
             if failures[j] is not None:
-                errors[i] = failures[j]
-                continue
-            r = readings[j].astype(np.float32)
-            if sigma > 0:
-                r = r + rows[i].noise_rng.normal(0.0, sigma, size=r.shape).astype(np.float32)
-            tactile[i] = np.clip(r, -TACTILE_LIMIT, TACTILE_LIMIT)
-            track[i] = err_px[j]
+                errors[movers[j]] = failures[j]
+        if not ok:
+            return
+        # the readings of every trusted row in one cast and one clip (both elementwise: the same values
+        # as row by row); the noise is still drawn from each row's own stream
+        r = readings[ok].astype(np.float32)
+        sigma = self.observation_noise
+        if sigma > 0:
+            for q, j in enumerate(ok):
+                noise = rows[movers[j]].noise_rng.normal(0.0, sigma, size=r[q].shape)
+                r[q] += noise.astype(np.float32)
+        ok_rows = [movers[j] for j in ok]
+        tactile[ok_rows] = np.clip(r, -TACTILE_LIMIT, TACTILE_LIMIT)
+        track[ok_rows] = err_px[ok]
+        for j, i in zip(ok, ok_rows, strict=True):
             rows[i].state = out[j, -1].copy()
             task.after_move(rows[i])
             paths[i] = (path[j], moved[j], inside[j])

@@ -99,7 +99,7 @@ PARK_POSITION = (0.0, 0.0, CAMERA_HEIGHT + 1.0)  # where the hand waits while th
 MAX_TRACKING_ERROR_PX = 0.5  # a hand further than this from its path is reported as a sim error
 
 _G = mujoco.mjtGeom
-_PRIMITIVE_GEOM = {
+PRIMITIVE_GEOMS = {
     "box": _G.mjGEOM_BOX,
     "cylinder": _G.mjGEOM_CYLINDER,
     "sphere": _G.mjGEOM_SPHERE,
@@ -319,16 +319,30 @@ def base_spec(camera: Camera) -> mujoco.MjSpec:
     return spec
 
 
+DEFAULT_RGBA = [0.3, 0.55, 0.75, 1.0]
+STATIC_MASS = 1.0
+STATIC_INERTIA = (1e-3, 1e-3, 1e-3)
+# a capsule lies along its body's x axis: its geom z axis turned onto x
+CAPSULE_QUAT = (math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0)
+
+
 def _add_primitive(spec: mujoco.MjSpec, k: int, obj: Primitive) -> None:
     body = spec.worldbody.add_body(name=f"object{k}", pos=[*obj.position, obj.center_z])
     body.quat = yaw_quat(obj.yaw).tolist()
-    g = body.add_geom(name=f"object{k}_geom", type=_PRIMITIVE_GEOM[obj.type])
+    g = body.add_geom(name=f"object{k}_geom", type=PRIMITIVE_GEOMS[obj.type])
     size = list(obj.size) + [0.0] * (3 - len(obj.size))
     g.size = size
-    if obj.type == "capsule":  # lying along the body's x axis
-        g.quat = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]
-    g.rgba = list(obj.rgba) if obj.rgba is not None else [0.3, 0.55, 0.75, 1.0]
+    if obj.type == "capsule":
+        g.quat = list(CAPSULE_QUAT)
+    g.rgba = list(obj.rgba) if obj.rgba is not None else DEFAULT_RGBA
     set_contact(g, OBJECT_BITS)
+    # A static body's inertia is never read by the physics (it has no degree of freedom), so a fixed one
+    # changes no trajectory; it makes every compiled field of the object a function of its geometry
+    # alone, which lets place_primitives re-place a compiled model instead of compiling a new one.
+    body.explicitinertial = True
+    body.mass = STATIC_MASS
+    body.ipos = [0.0, 0.0, 0.0]
+    body.inertia = list(STATIC_INERTIA)
 
 
 def _add_mesh_body(spec: mujoco.MjSpec, k: int, asset, scale: float, pos, yaw: float, name: str):

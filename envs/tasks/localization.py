@@ -19,9 +19,7 @@ info: ``"pixel"`` (true ``(row, col)``), ``"estimate"`` (argmax of the belief), 
 
 from __future__ import annotations
 
-import numpy as np
-
-from .tabletop import TabletopTask
+from .tabletop import TabletopTask, pixel_distance
 
 EPSILON = 1
 
@@ -34,4 +32,4 @@ class LocalizationTask(TabletopTask):
         return float(success), success
 
     def is_success(self, row) -> bool:
-        return (not row.left) and int(np.abs(row.pixel - row.estimate).sum()) <= EPSILON
+        return (not row.left) and pixel_distance(row.pixel, row.estimate) <= EPSILON

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..core.pipeline import MOVES_PER_ACTION
-from .tabletop import TabletopTask
+from .tabletop import TabletopTask, pixel_distance
 
 EPSILON = 3
 
@@ -37,7 +37,7 @@ class NavigationTask(TabletopTask):
         return float(success), success
 
     def is_success(self, row) -> bool:
-        return (not row.left) and int(np.abs(row.pixel - row.goal).sum()) <= EPSILON
+        return (not row.left) and pixel_distance(row.pixel, row.goal) <= EPSILON
 
     def info(self, row) -> dict:
         return {"goal": row.goal.copy()}

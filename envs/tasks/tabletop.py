@@ -19,6 +19,7 @@ from ..core.pipeline import Core, Row, Task
 from ..depth_noise import preprocess
 from ..scene import PRESETS, Scene, check_scene_arg, sample_scene
 from ..sim import tabletop as sim
+from ..sim.placement import PrimitivePlacer
 
 MAX_START_TRIES = 1000
 
@@ -36,6 +37,7 @@ class TabletopTask(Task):
         self.camera = sim.Camera(core.image_size)
         self.pitch = self.camera.pitch(sim.HAND_HEIGHT)
         self.fixed_model = None
+        self._placers: dict[tuple, PrimitivePlacer] = {}
         if isinstance(self.scene_arg, Scene):
             self.fixed_model = sim.compile_spec(sim.scene_spec(self.scene_arg, self.camera))
 
@@ -93,10 +95,16 @@ class TabletopTask(Task):
             if row.model is None:
                 core.attach(row, sim.mesh_library_model(core.image_size), sim.layout)
             sim.place_library_meshes(row.model, scene)
-        else:
-            # primitives: a fresh model per episode is cheap (well under a millisecond to compile) and
-            # leaves no derived quantity (bounding volumes, rbound) to update by hand
+        elif row.model is None:
             core.attach(row, sim.compile_spec(sim.scene_spec(scene, self.camera)), sim.layout)
+        else:
+            # A row compiles its model once: compiling cost more than the rest of an episode's setup,
+            # and re-placing gives the freshly compiled model's fields exactly (envs.sim.placement).
+            placer = self._placers.get(row.signature)
+            if placer is None:
+                placer = self._placers[row.signature] = PrimitivePlacer(row.model)
+            placer.place(row.model, scene)
+            core.attach(row, row.model, sim.layout)
 
     def setup_episode(self, core: Core, row: Row, rng: np.random.Generator) -> None:
         seeds = rng.integers(0, 2**63 - 1, size=4)
@@ -145,6 +153,12 @@ class TabletopTask(Task):
     def pixel_to_world(self, pixels, height: float | None = None) -> np.ndarray:
         """``(N, 2)`` ``(row, col)`` -> ``(N, 3)`` world points on the plane ``z = height`` (default: the hand's)."""
         return self.camera.pixel_to_world(pixels, sim.HAND_HEIGHT if height is None else height)
+
+
+def pixel_distance(a: np.ndarray, b: np.ndarray) -> int:
+    """``|a - b|_1`` of two ``(2,)`` integer pixels, in Python ints: judged for every row after every
+    action, where numpy's per-call overhead on two elements outweighs the arithmetic many times."""
+    return abs(int(a[0]) - int(b[0])) + abs(int(a[1]) - int(b[1]))
 
 
 def hand_plane(pixels: np.ndarray, camera: sim.Camera) -> np.ndarray:
