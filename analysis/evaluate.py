@@ -7,7 +7,9 @@ Without ``--checkpoint`` the shipped policy ``<agent>-<task>`` (``agents/pretrai
 ``--checkpoint`` takes an exported policy directory (``runs/<run>/policy``), its ``config.json``, or a
 training ``checkpoint.pt`` (read with ``torch.load(weights_only=True)``). ``random-belief`` needs no
 weights: uniform random actions, the belief filter deciding success. ``scripted`` (drawer only) is the
-reference that reads the true handle position and goes straight to it (``agents/scripted_drawer.py``).
+reference that reads the true handle position and goes straight to it (``agents/scripted_drawer.py``);
+``greedy-belief`` (navigation only) heads from the belief's argmax straight for the goal
+(``agents/greedy_belief.py``).
 
 Actions: a trained policy *samples* from its action distribution (with its own generator, seeded by
 ``--seed``, so a run is reproducible); ``--deterministic`` takes the argmax instead. A deterministic
@@ -45,13 +47,14 @@ from typing import Literal, get_args
 
 import numpy as np
 
+from agents.greedy_belief import GreedyBeliefPolicy
 from agents.random_belief import RandomBeliefPolicy
 from agents.scripted_drawer import ScriptedDrawerPolicy
 from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import ArgumentError, require, run
 
 PROG = "python -m analysis.evaluate"
-Agent = Literal["ppo-belief", "ppo-predict", "ppo-gru", "random-belief", "scripted"]
+Agent = Literal["ppo-belief", "ppo-predict", "ppo-gru", "random-belief", "greedy-belief", "scripted"]
 Task = Literal["localization", "navigation", "drawer"]
 Scene = Literal["uncluttered", "cluttered", "mesh"]
 TASK_IDS = {
@@ -60,7 +63,8 @@ TASK_IDS = {
     "drawer": "DrawerOpening-v0",
 }
 AGENTS = get_args(Agent)
-WEIGHTLESS = ("random-belief", "scripted")  # agents evaluated without a trained policy
+WEIGHTLESS = ("random-belief", "greedy-belief", "scripted")  # agents evaluated without a trained policy
+ONLY_TASK = {"greedy-belief": "navigation", "scripted": "drawer"}  # hand-written references of one task
 NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
 
 
@@ -261,8 +265,8 @@ def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
 @dataclasses.dataclass
 class Args:
     agent: Agent
-    """which agent: a trained PPO variant, random-belief (no weights), or scripted (drawer only: knows the
-    true displacement)"""
+    """which agent: a trained PPO variant, random-belief (no weights), greedy-belief (navigation only: from
+    the belief's argmax straight for the goal), or scripted (drawer only: knows the true displacement)"""
     task: Task
     """which task (the drawer has five actions)"""
     episodes: int
@@ -306,9 +310,9 @@ def check_args(a: Args) -> None:
         "--scene: the drawer task has no scene presets (leave --scene at its default)",
     )
     require(a.agent not in WEIGHTLESS or a.checkpoint is None, f"--checkpoint: {a.agent} has no weights")
+    only = ONLY_TASK.get(a.agent, a.task)
     require(
-        a.agent != "scripted" or a.task == "drawer",
-        f"--agent scripted: the scripted reference exists for the drawer task only, not {a.task}",
+        a.task == only, f"--agent {a.agent}: this reference exists for the {only} task only, not {a.task}"
     )
 
 
@@ -319,6 +323,8 @@ def run_evaluation(a: Args) -> dict:
 
     if a.agent == "random-belief":
         policy = RandomBeliefPolicy(NUM_ACTIONS[a.task], seed=a.seed, task=a.task)
+    elif a.agent == "greedy-belief":
+        policy = GreedyBeliefPolicy(seed=a.seed)
     elif a.agent == "scripted":
         policy = None  # it reads its plans from the env, made below
     else:

@@ -8,10 +8,11 @@
 Jobs. One *train* job per (agent, task, seed) runs the agent's file (``agents/<agent>.py``) on
 uncluttered scenes (the paper's protocol) into ``train/<agent>/<task>/s<seed>/``; one *eval* job per
 (agent, task, seed, scene, noise level) runs ``analysis.evaluate`` on that run's exported policy (or,
-with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief`` and
-``scripted`` (the drawer's reference that reads the true displacement) have no weights, so they have
-no train job and one eval job per cell. Every eval job uses the same evaluation
-seed (``--eval-seed``, default above every 31-bit training-episode seed, so never a training seed).
+with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief``,
+``greedy-belief`` (navigation) and ``scripted`` (the drawer's reference that reads the true
+displacement) have no weights, so they have no train job and one eval job per cell. Every eval job
+uses the same evaluation seed (``--eval-seed``, default above every 31-bit training-episode seed, so
+never a training seed).
 Policies are trained noise-free; the noise levels of ``--transition-noise`` / ``--observation-noise``
 are applied at evaluation only.
 
@@ -25,7 +26,8 @@ job stops the sweep (its log is named); run the same command again to go on.
 Results tree (read by ``paper_figures/make_all.py``)::
 
     <results>/train/<agent>/<task>/s<seed>/{policy/, curve.json, checkpoint.pt, events.out.tfevents.*}
-    <results>/eval/<agent>/<task>/<policy>/<scene>_tn<n_t>_on<sigma>.json     policy: s<seed>|shipped|random|scripted
+    <results>/eval/<agent>/<task>/<policy>/<scene>_tn<n_t>_on<sigma>.json
+        (policy: s<seed>, shipped, random, greedy or scripted)
     <results>/logs/<job>.log
 
 ``checkpoint.pt`` and the TensorBoard events are large and not meant to be committed; ``curve.json``
@@ -51,7 +53,7 @@ from typing import Annotated, Literal, get_args
 
 import tyro
 
-from analysis.evaluate import AGENTS, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
+from analysis.evaluate import AGENTS, ONLY_TASK, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
 from tactile_bayes.cli import ArgumentError, require, run
 
 PROG = "python -m analysis.sweep"
@@ -84,8 +86,8 @@ class Job:
     def policy_tag(self) -> str:
         if self.agent == "random-belief":
             return "random"
-        if self.agent == "scripted":
-            return "scripted"
+        if self.agent in ONLY_TASK:
+            return self.agent.split("-")[0]  # "greedy", "scripted"
         return "shipped" if self.seed is None else f"s{self.seed}"
 
     @property
@@ -171,8 +173,8 @@ def build_jobs(
     trains, evals = [], []
     for agent in agents:
         for task in tasks:
-            if agent == "scripted" and task != "drawer":
-                continue  # the scripted reference exists for the drawer only
+            if ONLY_TASK.get(agent, task) != task:
+                continue  # a hand-written reference of another task
             if agent in WEIGHTLESS:
                 policy_seeds = [None]
             elif source == "shipped":
@@ -402,8 +404,8 @@ def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None 
 @dataclass
 class Args:
     agents: tuple[Agent, ...]
-    """agents to train (except random-belief and scripted, which have no weights) and evaluate; scripted
-    (the drawer reference that knows the displacement) is run on the drawer task only"""
+    """agents to train (except random-belief, greedy-belief and scripted, which have no weights) and
+    evaluate; greedy-belief runs on navigation only, scripted (knows the displacement) on the drawer only"""
     tasks: tuple[Task, ...]
     """tasks to train and evaluate on"""
     seeds: tuple[int, ...] = (1,)

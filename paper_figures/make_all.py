@@ -52,6 +52,7 @@ AGENT_LABELS = {
     "random-belief": "Random-Belief",
 }
 DRAWER_LABELS = {**AGENT_LABELS, "scripted": "Scripted (knows the displacement)"}
+NAVIGATION_LABELS = {**AGENT_LABELS, "greedy-belief": "Greedy-Belief (hand-written, no learning)"}
 COLORS = {"ppo-belief": "C0", "ppo-predict": "C1", "ppo-gru": "C2", "random-belief": "0.5"}
 SCENES = sweep.SCENES
 TRANSITION_NOISES = (0.01, 0.05, 0.1, 0.2)
@@ -94,6 +95,7 @@ NOT_LEGIBLE = "not legible in the paper"
 PLAN = [
     ["--agents", *AGENT_LABELS, "--tasks", "localization", "navigation", "--seeds", "1", "2", "3",
      "--scenes", *SCENES],
+    ["--agents", "greedy-belief", "--tasks", "navigation", "--scenes", *SCENES, "--episodes", "2000"],
     ["--agents", "ppo-belief", "--tasks", "localization", "navigation", "--seeds", "1",
      "--transition-noise", *map(str, TRANSITION_NOISES), "--observation-noise", *map(str, OBSERVATION_NOISES)],
     ["--agents", *DRAWER_LABELS, "--tasks", "drawer", "--seeds", "1", "2", "3"],
@@ -166,10 +168,10 @@ def md_table(header, rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-def reward_table(evals, task: str, title: str) -> str:
+def reward_table(evals, task: str, title: str, labels=AGENT_LABELS) -> str:
     header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
     rows = []
-    for agent, label in AGENT_LABELS.items():
+    for agent, label in labels.items():
         paper = PAPER_REWARD.get((task, agent), {})
         row = [label]
         for s in SCENES:
@@ -189,10 +191,14 @@ def table1(evals) -> str:
 
 
 def table2(evals) -> str:
-    text = reward_table(evals, "navigation", "Table II: navigation")
+    text = reward_table(evals, "navigation", "Table II: navigation", NAVIGATION_LABELS)
+    text += (
+        "\nGreedy-Belief is a reference, not one of the paper's agents: at each step it takes the belief's "
+        "argmax as the hand's position and moves straight towards the goal (`agents/greedy_belief.py`).\n"
+    )
     header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
     rows = []
-    for agent, label in AGENT_LABELS.items():
+    for agent, label in NAVIGATION_LABELS.items():
         row = [label]
         for s in SCENES:
             paper = f"{PAPER_LENGTH[s]:.2f}" if agent == "ppo-belief" else "— (not tabulated)"

@@ -12,10 +12,12 @@ import torch
 import envs
 from agents import ppo_belief as pb
 from agents import ppo_gru, pretrained
+from agents.greedy_belief import GreedyBeliefPolicy
 from agents.scripted_drawer import ScriptedDrawerPolicy
 from analysis import evaluate as ev
 from analysis import sweep
 from envs import drawer_sim as ds
+from tactile_bayes.actions import MOVE_DELTAS
 
 KEYS = [
     "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
@@ -138,8 +140,40 @@ def test_scripted_reference_is_refused_off_the_drawer_and_without_a_drawer_env(c
     assert "drawer task only" in capsys.readouterr().err
     with pytest.raises(TypeError, match="DrawerOpening-v0"):
         ScriptedDrawerPolicy(object())
-    jobs = sweep.build_jobs(["scripted"], ["localization", "drawer"], [1])
-    assert [j.name for j in jobs] == ["eval-scripted-drawer-scripted-uncluttered-tn0-on0"]
+    jobs = sweep.build_jobs(["scripted", "greedy-belief"], ["localization", "navigation", "drawer"], [1])
+    assert [j.name for j in jobs] == [
+        "eval-scripted-drawer-scripted-uncluttered-tn0-on0",
+        "eval-greedy-belief-navigation-greedy-uncluttered-tn0-on0",
+    ]
+    with pytest.raises(SystemExit):
+        ev.main("--agent greedy-belief --task drawer --episodes 2 --seed 0 --no-progress".split())
+
+
+def test_greedy_belief_moves_its_estimate_closest_to_the_goal():
+    # brute force: every action's L1 distance from (argmax belief + its 5-pixel move) to the goal
+    rng = np.random.default_rng(3)
+    belief = rng.random((64, 12, 12)).astype(np.float32)
+    goal = np.zeros_like(belief)
+    g = rng.integers(0, 12, (64, 2))
+    goal[np.arange(64), g[:, 0], g[:, 1]] = 1.0
+    actions = GreedyBeliefPolicy(seed=1).act({"belief": belief, "goal": goal})
+    for i, a in enumerate(actions):
+        est = np.array(np.unravel_index(belief[i].argmax(), belief[i].shape))
+        dist = [np.abs(est + 5 * np.array(d) - g[i]).sum() for d in MOVE_DELTAS]
+        if min(dist) < np.abs(est - g[i]).sum():
+            assert dist[a] == min(dist), (i, a, dist)
+    one = GreedyBeliefPolicy(seed=1).act({"belief": belief[0], "goal": goal[0]})
+    assert isinstance(one, int) and one == actions[0]
+    with pytest.raises(KeyError, match="navigation observation"):
+        GreedyBeliefPolicy().act({"belief": belief})
+
+
+def test_greedy_belief_navigates_better_than_random():
+    env = envs.make_vec("TactileNavigation-v0", 4)
+    greedy = ev.evaluate(GreedyBeliefPolicy(seed=0), env, episodes=40, seed=77, progress=False)
+    rand = ev.evaluate(ev.RandomBeliefPolicy(4, seed=0), env, episodes=40, seed=77, progress=False)
+    env.close()
+    assert greedy["success_rate"] > rand["success_rate"] + 0.1
 
 
 def test_evaluate_accepts_a_single_environment_and_a_user_scene(tmp_path):
