@@ -23,10 +23,7 @@ if __package__ in (None, ""):  # run as `python agents/greedy_belief.py`: make t
 
 import numpy as np  # noqa: E402
 
-from tactile_bayes.actions import MOVE_DELTAS, MOVES_PER_ACTION  # noqa: E402
-
 AGENT_NAME = "greedy-belief"
-STEPS = MOVES_PER_ACTION * np.asarray(MOVE_DELTAS, np.int64)  # (4, 2) pixel displacement of each action
 
 
 class GreedyBeliefPolicy:
@@ -39,6 +36,10 @@ class GreedyBeliefPolicy:
     recurrent = False
 
     def __init__(self, seed: int = 0):
+        # imported here: tactile_bayes.actions loads torch, which `analysis.evaluate --help` must not
+        from tactile_bayes.actions import MOVE_DELTAS, MOVES_PER_ACTION
+
+        self.steps = MOVES_PER_ACTION * np.asarray(MOVE_DELTAS, np.int64)  # (4, 2) pixels per action
         self.config = {"agent": AGENT_NAME, "task": "navigation", "num_actions": 4}
         self.rng = np.random.default_rng(seed)
 
@@ -58,7 +59,7 @@ class GreedyBeliefPolicy:
         est = np.stack(np.divmod(belief.reshape(n, -1).argmax(1), w), 1)
         target = np.stack(np.divmod(goal.reshape(n, -1).argmax(1), w), 1)
         d = target - est  # (n, 2)
-        after = np.abs(d[:, None, :] - STEPS[None]).sum(-1)  # (n, 4) L1 to the goal after each move
+        after = np.abs(d[:, None, :] - self.steps[None]).sum(-1)  # (n, 4) L1 to the goal after each move
         gain = np.abs(d).sum(1, keepdims=True) - after
         best = gain == gain.max(1, keepdims=True)
         best[gain.max(1) <= 0] = True  # nothing gets closer (already within reach): any move
