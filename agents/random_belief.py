@@ -75,25 +75,9 @@ def main(argv: list[str] | None = None) -> dict:
     from analysis import evaluate as ev
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    cli = [
-        "--agent",
-        AGENT_NAME,
-        "--task",
-        args.task,
-        "--episodes",
-        str(args.episodes),
-        "--seed",
-        str(args.seed),
-        "--num-envs",
-        str(args.num_envs),
-        "--transition-noise",
-        str(args.transition_noise),
-        "--observation-noise",
-        str(args.observation_noise),
-    ]
-    if args.task != "drawer":
-        cli += ["--scene", args.scene]
-    return ev.main(cli + (["--json", args.json] if args.json else []))
+    if args.task == "drawer":
+        args.scene = "uncluttered"  # the drawer has no scene presets: evaluate accepts only the default
+    return ev.main_for(AGENT_NAME, args.task, args)
 
 
 if __name__ == "__main__":

@@ -88,10 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
     from analysis import evaluate as ev
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    cli = ["--agent", AGENT_NAME, "--task", "drawer", "--episodes", str(args.episodes),
-           "--seed", str(args.seed), "--num-envs", str(args.num_envs),
-           "--transition-noise", str(args.transition_noise)]  # fmt: skip
-    return ev.main(cli + (["--json", args.json] if args.json else []))
+    return ev.main_for(AGENT_NAME, "drawer", args)
 
 
 if __name__ == "__main__":

@@ -383,6 +383,19 @@ def run_evaluation(a: Args) -> dict:
     return out
 
 
+def main_for(agent: str, task: str, options) -> dict:
+    """:func:`main` for one agent's own script (``agents/random_belief.py`` and the references): the
+    fields of its ``options`` dataclass that are flags of :class:`Args` (``episodes``, ``seed``,
+    ``scene``, noise levels, ``json``, ...) become those flags; a field left at None is not passed."""
+    flags = {f.name for f in dataclasses.fields(Args)} - {"agent", "task"}
+    argv = ["--agent", agent, "--task", task]
+    for field in dataclasses.fields(options):
+        value = getattr(options, field.name)
+        if field.name in flags and value is not None:
+            argv += [f"--{field.name.replace('_', '-')}", str(value)]
+    return main(argv)
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and evaluate.
 
