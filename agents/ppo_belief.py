@@ -782,9 +782,10 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
         writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
 
     T, B = args.num_steps, args.num_envs
-    obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
     if args.channels_last:  # stored as the convs read them: no minibatch is reordered in the update
         obs_buf = torch.zeros((T, B, 64, 64, len(channels)), device=device).permute(0, 1, 4, 2, 3)
+    else:
+        obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
     actions = torch.zeros((T, B), dtype=torch.long, device=device)
     logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
     terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
