@@ -84,10 +84,8 @@ class Job:
 
     @property
     def policy_tag(self) -> str:
-        if self.agent == "random-belief":
-            return "random"
-        if self.agent in ONLY_TASK:
-            return self.agent.split("-")[0]  # "greedy", "scripted"
+        if self.agent in WEIGHTLESS:
+            return self.agent.split("-")[0]  # "random", "greedy", "scripted"
         return "shipped" if self.seed is None else f"s{self.seed}"
 
     @property
