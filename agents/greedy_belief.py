@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> dict:
     from analysis import evaluate as ev
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    return ev.main_for(AGENT_NAME, "navigation", args)
+    return ev.main_for(AGENT_NAME, "navigation", args, prog="python agents/greedy_belief.py")
 
 
 if __name__ == "__main__":

@@ -75,6 +75,7 @@ from safetensors.torch import load as load_safetensors  # noqa: E402
 from safetensors.torch import save as save_safetensors  # noqa: E402
 
 import envs  # noqa: E402
+from tactile_bayes.cli import ArgumentError, UserError, call  # noqa: E402
 
 TASK_IDS = {
     "localization": "TactileLocalization-v0",
@@ -230,25 +231,25 @@ def check_args(args: Args) -> None:
     for name in positive:
         v = getattr(args, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= 1, got {v!r}")
+            raise ArgumentError(f"--{name.replace('_', '-')}: expected an integer >= 1, got {v!r}")
     v = args.update_threads
     if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-        raise ValueError(
+        raise ArgumentError(
             f"--update-threads: expected an integer >= 0 (0: one per usable core), got {args.update_threads!r}"
         )
     if args.eval_every < 0:
-        raise ValueError(
+        raise ArgumentError(
             f"--eval-every: expected an integer >= 0 (0: only at the end), got {args.eval_every}"
         )
     for name in ("gamma", "gae_lambda"):
         if not 0.0 <= getattr(args, name) <= 1.0:
-            raise ValueError(
+            raise ArgumentError(
                 f"--{name.replace('_', '-')}: expected a value in [0, 1], got {getattr(args, name)}"
             )
     if not (args.learning_rate > 0 and args.clip_coef > 0 and args.max_grad_norm > 0):
-        raise ValueError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
+        raise ArgumentError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
     if args.task not in TASK_IDS:
-        raise ValueError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
+        raise ArgumentError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
 
 
 def update_thread_count(args: Args) -> int:
@@ -556,6 +557,10 @@ def load_feedforward(path, device="cpu", deterministic: bool = False, seed: int 
 # Checkpoints
 
 
+class CheckpointError(ValueError, UserError):
+    """A ``--resume`` path that is missing, does not load, or belongs to another agent."""
+
+
 def save_checkpoint(path: Path, payload: dict) -> None:
     """Atomic: a temporary file, loaded back (weights_only) before it replaces the old checkpoint."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -569,12 +574,24 @@ def save_checkpoint(path: Path, payload: dict) -> None:
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
+    """A training checkpoint (``weights_only``: tensors, numbers and strings, never arbitrary objects), or a
+    :class:`CheckpointError` that says what is wrong with the file."""
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"--resume: no checkpoint at {p}")
-    ckpt = torch.load(p, map_location="cpu", weights_only=True)
+        raise CheckpointError(f"--resume: no checkpoint file at {p}")
+    try:
+        ckpt = torch.load(p, map_location="cpu", weights_only=True)
+    except (
+        Exception
+    ) as err:  # truncated, damaged or not a torch file: torch's own error comes from deep inside
+        why = " ".join(str(err).split())  # torch's message spans lines; a user error is one
+        why = why if len(why) <= 160 else why[:157] + "..."
+        raise CheckpointError(
+            f"--resume: {p} does not load as a torch checkpoint ({type(err).__name__}: {why}); expected the "
+            "checkpoint.pt a training run writes"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"--resume: {p} is not a {CHECKPOINT_FORMAT!r} checkpoint")
+        raise CheckpointError(f"--resume: {p} is not a {CHECKPOINT_FORMAT!r} checkpoint")
     return ckpt
 
 
@@ -583,7 +600,9 @@ def resolve_device(name: str) -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     dev = torch.device(name)
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {name}: CUDA is not available on this machine (use --device cpu or auto)")
+        raise ArgumentError(
+            f"--device {name}: CUDA is not available on this machine (use --device cpu or auto)"
+        )
     return dev
 
 
@@ -732,7 +751,9 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
     if args.resume is not None:
         ckpt = load_checkpoint(args.resume)
         if ckpt["agent"] != agent_name:
-            raise ValueError(f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {agent_name}")
+            raise CheckpointError(
+                f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {agent_name}"
+            )
         args = resumed_args(args, ckpt)
     transform = belief_transform or args.belief_transform
     check_args(args)
@@ -1013,4 +1034,4 @@ def main(argv: list[str] | None = None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    call(main, None, prog="python agents/ppo_belief.py")  # a user's mistake: one line and exit status 2

@@ -43,6 +43,7 @@ import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 
 from agents import ppo_belief as pb  # noqa: E402
+from tactile_bayes.cli import ArgumentError, call  # noqa: E402
 
 AGENT_NAME = "ppo-gru"
 
@@ -231,7 +232,9 @@ def train_session(args: Args) -> dict:
     if args.resume is not None:
         ckpt = pb.load_checkpoint(args.resume)
         if ckpt["agent"] != AGENT_NAME:
-            raise ValueError(f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {AGENT_NAME}")
+            raise pb.CheckpointError(
+                f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {AGENT_NAME}"
+            )
         saved = Args(**{**pb.LEGACY_DEFAULTS, **ckpt["args"]})
         for name in pb.RESUME_OVERRIDABLE:
             setattr(saved, name, getattr(args, name))
@@ -239,8 +242,8 @@ def train_session(args: Args) -> dict:
         args = saved
     pb.check_args(args)
     if args.num_envs % args.num_minibatches != 0:
-        raise ValueError(
-            f"num_envs ({args.num_envs}) must be a multiple of num_minibatches ({args.num_minibatches}): "
+        raise ArgumentError(
+            f"--num-envs ({args.num_envs}) must be a multiple of --num-minibatches ({args.num_minibatches}): "
             "a minibatch holds whole environments' sequences"
         )
     T, B = args.num_steps, args.num_envs
@@ -531,4 +534,4 @@ def main(argv: list[str] | None = None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    call(main, None, prog="python agents/ppo_gru.py")  # a user's mistake: one line and exit status 2

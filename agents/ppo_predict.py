@@ -45,4 +45,6 @@ def main(argv: list[str] | None = None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    from tactile_bayes.cli import call
+
+    call(main, None, prog="python agents/ppo_predict.py")  # a user's mistake: one line and exit status 2

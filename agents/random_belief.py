@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
     if args.task == "drawer":
         args.scene = "uncluttered"  # the drawer has no scene presets: evaluate accepts only the default
-    return ev.main_for(AGENT_NAME, args.task, args)
+    return ev.main_for(AGENT_NAME, args.task, args, prog="python agents/random_belief.py")
 
 
 if __name__ == "__main__":

@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
     from analysis import evaluate as ev
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    return ev.main_for(AGENT_NAME, "drawer", args)
+    return ev.main_for(AGENT_NAME, "drawer", args, prog="python agents/scripted_drawer.py")
 
 
 if __name__ == "__main__":

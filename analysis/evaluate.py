@@ -383,17 +383,18 @@ def run_evaluation(a: Args) -> dict:
     return out
 
 
-def main_for(agent: str, task: str, options) -> dict:
+def main_for(agent: str, task: str, options, prog: str = PROG) -> dict:
     """:func:`main` for one agent's own script (``agents/random_belief.py`` and the references): the
     fields of its ``options`` dataclass that are flags of :class:`Args` (``episodes``, ``seed``,
-    ``scene``, noise levels, ``json``, ...) become those flags; a field left at None is not passed."""
+    ``scene``, noise levels, ``json``, ...) become those flags; a field left at None is not passed.
+    ``prog`` names the script in a user error's one line."""
     flags = {f.name for f in dataclasses.fields(Args)} - {"agent", "task"}
     argv = ["--agent", agent, "--task", task]
     for field in dataclasses.fields(options):
         value = getattr(options, field.name)
         if field.name in flags and value is not None:
             argv += [f"--{field.name.replace('_', '-')}", str(value)]
-    return main(argv)
+    return run(run_evaluation, Args, prog=prog, argv=argv, description=__doc__.split("\n\n")[0])
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -59,11 +59,11 @@ def test_a_bug_keeps_its_traceback_and_ctrl_c_exits_quietly(capsys):
 
 
 # -- the scripts ---------------------------------------------------------------------------------------------
-def _one_line_error(proc, *words):
+def _one_line_error(proc, *words, prog="python -m analysis."):
     assert proc.returncode == EXIT_USER_ERROR, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("python -m analysis.") and ": error: " in lines[0], lines
+    assert len(lines) == 1 and lines[0].startswith(prog) and ": error: " in lines[0], lines
     for w in words:
         assert w in lines[0], lines[0]
 
@@ -98,6 +98,25 @@ def test_scripts_report_user_mistakes_in_one_line(tmp_path):
     assert not (tmp_path / "sweep").exists()
     _one_line_error(_run("-m", "analysis.oracle", "evaluate", "--episodes", "0"), "--episodes")
     _one_line_error(_run("-m", "analysis.build_meshes", "--rebuild", "--only", "teapot"), "--only", "teapot")
+
+
+def test_agent_scripts_report_user_mistakes_in_one_line(tmp_path):
+    """Training and evaluation scripts in agents/: a bad flag or a damaged --resume file is one line naming
+    the script, never a traceback from inside torch's unpickler."""
+    _one_line_error(_run("agents/ppo_belief.py", "--num-envs", "0"), "--num-envs", prog="python agents/ppo_belief.py")
+    damaged = tmp_path / "checkpoint.pt"
+    damaged.write_bytes(b"not a checkpoint")
+    _one_line_error(
+        _run("agents/ppo_gru.py", "--resume", str(damaged)), "--resume", "does not load",
+        prog="python agents/ppo_gru.py",
+    )  # fmt: skip
+    _one_line_error(
+        _run("agents/ppo_predict.py", "--resume", str(tmp_path / "missing.pt")), "no checkpoint file",
+        prog="python agents/ppo_predict.py",
+    )  # fmt: skip
+    _one_line_error(
+        _run("agents/random_belief.py", "--episodes", "0"), "--episodes", prog="python agents/random_belief.py"
+    )
 
 
 HEAVY = ("torch", "mujoco", "trimesh")
