@@ -26,10 +26,12 @@ bonus, orthogonal initialisation, linear learning-rate annealing, global gradien
 the approximate KL logged per update (and optionally used for early stopping, ``--target-kl``).
 
 Episode ends. ``terminated`` (success, or the gripper left the image) ends the return; ``truncated``
-(the 32-step horizon, 16 for the drawer, or a simulator error) is not a failure: the last reward is
-bootstrapped with the value of the final observation, which gymnasium's next-step autoreset returns on
-the done step itself. The step *after* a done resets the sub-environment and ignores its action
-(reward 0), so it carries no transition: it is masked out of GAE and of every loss.
+(the 32-step horizon, 16 for the drawer, or a simulator error) is by default not a failure: the last
+reward is bootstrapped with the value of the final observation, which gymnasium's next-step autoreset
+returns on the done step itself. ``--no-bootstrap-truncation`` scores the horizon as the task's end
+instead (the paper's tasks fail there; REPRODUCTION.md has what each choice measured). The step
+*after* a done resets the sub-environment and ignores its action (reward 0), so it carries no
+transition: it is masked out of GAE and of every loss.
 
 Speed on a CPU. The rollout's forwards run with ``--torch-threads`` (1: the env's MuJoCo threads need
 the other cores), the update with ``--update-threads`` (1 by default; give it every core, ``0``, on an
@@ -110,6 +112,11 @@ class Args:
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
+    bootstrap_truncation: bool = True
+    """bootstrap the value where an episode is truncated (the task's horizon, or a simulator error), as
+    for an artificial time limit; ``--no-bootstrap-truncation`` scores the horizon as the episode's end,
+    as OpenAI baselines' PPO2 (which the paper's era used) does: the task has failed there, and the
+    policy, which does not see the step count, is not paid V(s) for merely staying on the image until it"""
     num_minibatches: int = 4
     """minibatches per epoch"""
     update_epochs: int = 4
@@ -192,7 +199,7 @@ RESUME_OVERRIDABLE = (
     "stop_after_updates",
 )
 # what a checkpoint written before a field existed ran with (a resume continues the same numerics)
-LEGACY_DEFAULTS = {"update_threads": 1, "channels_last": False}
+LEGACY_DEFAULTS = {"update_threads": 1, "channels_last": False, "bootstrap_truncation": True}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -390,6 +397,14 @@ class Agent(nn.Module):
 
 # ---------------------------------------------------------------------------------------------------
 # GAE over a rollout with next-step autoreset
+
+
+def scored_ends(terminated: np.ndarray, truncated: np.ndarray, bootstrap_truncation: bool):
+    """``(terminated, truncated)`` as GAE scores them: unchanged, or, without ``bootstrap_truncation``,
+    every truncation turned into a termination (its return ends there: no ``gamma V(s')`` term)."""
+    if bootstrap_truncation:
+        return terminated, truncated
+    return terminated | truncated, np.zeros_like(truncated)
 
 
 def compute_gae(rewards, values, next_value, terminated, truncated, valid, gamma, gae_lambda):
@@ -848,6 +863,7 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
             global_step += int(live.sum())
             steps_this_session += B
             rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
+            term, trunc = scored_ends(term, trunc, args.bootstrap_truncation)
             terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
             truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
             next_obs = obs_to_tensor(obs_np, channels, transform, device)

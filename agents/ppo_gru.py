@@ -343,6 +343,7 @@ def train_session(args: Args) -> dict:
             global_step += int(live.sum())
             steps_this_session += B
             rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
+            term, trunc = pb.scored_ends(term, trunc, args.bootstrap_truncation)
             terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
             truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
             ep_ret += np.where(live, r, 0.0)

@@ -184,6 +184,22 @@ def test_gae_bootstraps_truncation_and_masks_the_autoreset_step():
     assert torch.allclose(ret_trunc, adv_trunc + values)
 
 
+def test_without_bootstrap_truncation_the_horizon_is_scored_like_a_termination():
+    term = np.array([True, False, False, False])
+    trunc = np.array([False, True, False, True])
+    assert pb.scored_ends(term, trunc, True) == (term, trunc)
+    t2, tr2 = pb.scored_ends(term, trunc, False)
+    assert t2.tolist() == [True, True, False, True] and not tr2.any()
+    # through GAE: a truncated last step then carries r - V(s), no gamma V(s') term
+    rewards, values, valid = torch.zeros(1, 1), torch.tensor([[0.3]]), torch.ones(1, 1, dtype=torch.bool)
+    as_float = lambda a: torch.as_tensor(a[None, :1], dtype=torch.float32)  # noqa: E731
+    for boot, expected in ((True, 0.9 * 0.6 - 0.3), (False, -0.3)):
+        t, tr = pb.scored_ends(np.array([False]), np.array([True]), boot)
+        adv, _ = pb.compute_gae(rewards, values, torch.tensor([0.6]), as_float(t), as_float(tr), valid, 0.9, 0.95)
+        assert adv.item() == pytest.approx(expected, abs=1e-6)
+    assert pb.Args().bootstrap_truncation  # the default keeps the horizon an artificial cut
+
+
 def test_real_env_truncation_returns_the_final_observation_then_an_autoreset_step():
     """What the rollout's bootstrapping relies on: on the truncating step the env returns the episode's
     final observation (its value is the bootstrap), and the next step is a reset with reward 0."""
