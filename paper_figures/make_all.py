@@ -266,21 +266,30 @@ def table_drawer(evals) -> str:
 
 
 def orderings(evals) -> list[str]:
-    """The paper's claims Belief > Predict, > GRU, > Random, checked cell by cell at 2 standard errors."""
+    """The paper's claims Belief > Predict, > GRU, > Random, checked cell by cell at 2 standard errors, on
+    the three tabletop scenes of localisation and navigation and on the drawer; for the drawer also the gap
+    to the scripted reference that knows the displacement (an upper bound, not a claim of the paper)."""
     lines = []
-    for task in ("localization", "navigation"):
-        for scene in SCENES:
-            b = cell(evals, "ppo-belief", task, scene)
-            for other in ("ppo-predict", "ppo-gru", "random-belief"):
-                o = cell(evals, other, task, scene)
-                if b is None or o is None or b[1] is None or o[1] is None:
-                    continue
-                d, se = b[0] - o[0], math.hypot(b[1], o[1])
-                verdict = "holds" if d > 2 * se else ("reversed" if d < -2 * se else "not resolved")
-                lines.append(
-                    f"- {task}, {scene}: PPO-Belief − {AGENT_LABELS[other]} = {d:+.2f} ± {se:.2f}: "
-                    f"the ordering {verdict} at 2 s.e."
-                )
+    cells = [(task, scene) for task in ("localization", "navigation") for scene in SCENES]
+    for task, scene in [*cells, ("drawer", "uncluttered")]:
+        where = "drawer" if task == "drawer" else f"{task}, {scene}"
+        b = cell(evals, "ppo-belief", task, scene)
+        for other in ("ppo-predict", "ppo-gru", "random-belief"):
+            o = cell(evals, other, task, scene)
+            if b is None or o is None or b[1] is None or o[1] is None:
+                continue
+            d, se = b[0] - o[0], math.hypot(b[1], o[1])
+            verdict = "holds" if d > 2 * se else ("reversed" if d < -2 * se else "not resolved")
+            lines.append(
+                f"- {where}: PPO-Belief − {AGENT_LABELS[other]} = {d:+.2f} ± {se:.2f}: "
+                f"the ordering {verdict} at 2 s.e."
+            )
+    b, ref = cell(evals, "ppo-belief", "drawer"), cell(evals, "scripted", "drawer")
+    if b is not None and ref is not None and b[1] is not None and ref[1] is not None:
+        lines.append(
+            f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = {b[0] - ref[0]:+.2f} ± "
+            f"{math.hypot(b[1], ref[1]):.2f}"
+        )
     return lines
 
 

@@ -66,6 +66,24 @@ def test_table1_cells_are_the_evaluation_jsons(tmp_path):
     assert "Per handle type: not available" in drawer
 
 
+def test_orderings_are_checked_at_two_standard_errors_on_every_task(tmp_path):
+    results = tmp_path / "sweep"
+    write_eval(results, "ppo-belief", "localization", "s1", mean_reward=40.0, reward_se=0.5)
+    write_eval(results, "ppo-gru", "localization", "s1", mean_reward=42.0, reward_se=0.5)
+    write_eval(results, "ppo-belief", "drawer", "s1", mean_reward=80.0, reward_se=1.0)
+    write_eval(results, "random-belief", "drawer", "random", mean_reward=6.0, reward_se=0.5)
+    write_eval(results, "scripted", "drawer", "scripted", mean_reward=96.0, reward_se=0.4)
+    lines = mk.orderings(mk.load_evals(results))
+    se = math.hypot(0.5, 0.5)
+    assert lines[0] == (
+        f"- localization, uncluttered: PPO-Belief − PPO-GRU = -2.00 ± {se:.2f}: the ordering reversed at 2 s.e."
+    )
+    assert lines[1].startswith("- drawer: PPO-Belief − Random-Belief = +74.00") and "holds" in lines[1]
+    gap_se = math.hypot(1.0, 0.4)
+    assert lines[2] == f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = -16.00 ± {gap_se:.2f}"
+    assert len(lines) == 3  # no cell without both agents
+
+
 def test_iqm_is_rliables_interquartile_mean_of_final_success():
     pytest.importorskip("rliable", reason='rliable is not installed (pip install -e ".[figures]")')
     finals = [0.2, 0.9, 0.5, 0.6]
