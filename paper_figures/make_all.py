@@ -91,14 +91,24 @@ PAPER_NOISE = {
 }  # fmt: skip
 NOT_LEGIBLE = "not legible in the paper"
 
-# The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table.
+# The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table, with the
+# budgets of the committed results (REPRODUCTION.md), so that a missing seed is trained like the others.
+# --sweep-args come last and override them.
+TABLETOP_BUDGET = ["--total-timesteps", "1000000", "--eval-every", "50", "--eval-episodes", "64",
+                   "--final-eval-episodes", "500"]  # fmt: skip
+DRAWER_BUDGET = [*TABLETOP_BUDGET[:1], "250000", *TABLETOP_BUDGET[2:]]
 PLAN = [
-    ["--agents", *AGENT_LABELS, "--tasks", "localization", "navigation", "--seeds", "1", "2", "3",
-     "--scenes", *SCENES],
+    ["--agents", "ppo-belief", "ppo-predict", "ppo-gru", "--tasks", "localization", "navigation",
+     "--seeds", "1", "2", "3", "--scenes", *SCENES, *TABLETOP_BUDGET, "--episodes", "10000"],
+    ["--agents", "random-belief", "--tasks", "localization", "navigation", "drawer", "--scenes", *SCENES,
+     "--episodes", "2000"],
     ["--agents", "greedy-belief", "--tasks", "navigation", "--scenes", *SCENES, "--episodes", "2000"],
-    ["--agents", "ppo-belief", "--tasks", "localization", "navigation", "--seeds", "1",
-     "--transition-noise", *map(str, TRANSITION_NOISES), "--observation-noise", *map(str, OBSERVATION_NOISES)],
-    ["--agents", *DRAWER_LABELS, "--tasks", "drawer", "--seeds", "1", "2", "3"],
+    ["--agents", "ppo-belief", "--tasks", "localization", "navigation", "--seeds", "1", *TABLETOP_BUDGET,
+     "--transition-noise", *map(str, TRANSITION_NOISES), "--observation-noise", *map(str, OBSERVATION_NOISES),
+     "--episodes", "2000"],
+    ["--agents", "ppo-belief", "ppo-predict", "ppo-gru", "--tasks", "drawer", "--seeds", "1", "2", "3",
+     *DRAWER_BUDGET, "--episodes", "10000"],
+    ["--agents", "scripted", "--tasks", "drawer", "--episodes", "2000"],
 ]  # fmt: skip
 
 
