@@ -18,7 +18,9 @@ the sampled one escapes; the paper's agents are stochastic PPO policies.
 
 The JSON has ``agent, task, scene, episodes, seed, transition_noise, observation_noise, success_rate,
 mean_reward`` (mean episodic reward x 100, as in the paper's tables), ``reward_se`` (its standard error),
-``mean_length, length_se`` and ``steps_per_s`` (agent steps per second, policy and environment).
+``mean_length, length_se``, ``steps_per_s`` (agent steps per second, policy and environment) and
+``action_frequency`` (the share of the episodes' actions per action index, in the env's order: NORTH,
+SOUTH, EAST, WEST, and GRASP on the drawer), and on the drawer ``success_by_handle``.
 
 In Python::
 
@@ -172,8 +174,10 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
     Returns:
         ``{"episodes", "seed", "success_rate", "mean_reward", "reward_se", "mean_length", "length_se",
-        "steps_per_s", **meta}``; ``mean_reward`` is x 100. On the drawer (its info has ``handle_kind``)
-        also ``"success_by_handle": {kind: {"episodes", "success_rate"}}``.
+        "steps_per_s", "action_frequency", **meta}``; ``mean_reward`` is x 100; ``action_frequency[a]``
+        is the share of the episodes' actions that were action ``a`` (a collapsed policy shows here). On
+        the drawer (its info has ``handle_kind``) also ``"success_by_handle": {kind: {"episodes",
+        "success_rate"}}``.
     """
     from gymnasium.vector import AutoresetMode, VectorEnv
     from tqdm.auto import tqdm
@@ -188,6 +192,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
         )
     with_start = _accepts_episode_start(policy)
     rewards, lengths, successes, handles = [], [], [], []
+    action_counts = np.zeros(int(getattr(env, "single_action_space", env.action_space).n), np.int64)
     bar = tqdm(total=int(episodes), unit="ep", desc="evaluate", disable=not progress, dynamic_ncols=True)
     t0, steps = time.perf_counter(), 0
     if isinstance(env, VectorEnv):
@@ -202,10 +207,14 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
         obs, _ = env.reset(seed=int(seed))
         start, pending = np.ones(n, bool), np.zeros(n, bool)
         while (count < quota).any():
-            actions = policy.act(obs, episode_start=start) if with_start else policy.act(obs)
-            obs, r, term, trunc, info = env.step(np.asarray(actions, dtype=np.int64))
+            actions = np.asarray(
+                policy.act(obs, episode_start=start) if with_start else policy.act(obs), dtype=np.int64
+            )
+            obs, r, term, trunc, info = env.step(actions)
             live = ~pending  # a pending row's step was the autoreset after its done: no transition
-            steps += int((live & (count < quota)).sum())
+            counted = live & (count < quota)
+            steps += int(counted.sum())
+            action_counts += np.bincount(actions[counted], minlength=len(action_counts))
             ep_ret += np.where(live, r, 0.0)
             ep_len += live
             done = (term | trunc) & live
@@ -232,8 +241,9 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
                     a = policy.act(obs, episode_start=np.array([first]))
                 else:
                     a = policy.act(obs)
-                first = False
-                obs, r, term, trunc, info = env.step(int(np.asarray(a).reshape(())))
+                first, a = False, int(np.asarray(a).reshape(()))
+                action_counts[a] += 1
+                obs, r, term, trunc, info = env.step(a)
                 total, length, steps = total + float(r), length + 1, steps + 1
                 if term or trunc:
                     break
@@ -246,6 +256,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
     bar.close()
     out = {"seed": int(seed), **meta}
     out.update(_summary(rewards, lengths, successes, steps, time.perf_counter() - t0))
+    out["action_frequency"] = (action_counts / max(action_counts.sum(), 1)).tolist()
     if handles:
         kinds, ok = np.asarray(handles), np.asarray(successes)
         out["success_by_handle"] = {
@@ -373,6 +384,7 @@ def run_evaluation(a: Args) -> dict:
         "mean_length",
         "length_se",
         "steps_per_s",
+        "action_frequency",
     )
     out = {k: res[k] for k in keys}
     if "success_by_handle" in res:

@@ -109,6 +109,44 @@ def test_evaluate_runs_exactly_the_requested_episodes_reproducibly():
     assert a["reward_se"] is not None and np.isfinite(a["reward_se"])
 
 
+class _CyclingPolicy:
+    """Actions 0, 1, 2, 0, ... (never 3) across rows and steps, each choice recorded."""
+
+    def __init__(self):
+        self.chosen = []
+
+    def reset(self, num_envs=1):
+        self.n = num_envs
+
+    def act(self, obs):
+        k = sum(len(c) for c in self.chosen)
+        self.chosen.append(np.arange(k, k + self.n) % 3)
+        return self.chosen[-1]
+
+
+def test_action_frequency_counts_the_episodes_actions_and_not_the_autoreset_steps():
+    env = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", max_steps=3)
+    pol = _CyclingPolicy()
+    res = ev.evaluate(pol, env, episodes=4, seed=3, progress=False)
+    env.close()
+    # brute force: replay the row-by-row bookkeeping on the recorded choices, counting only steps of an
+    # episode (not the autoreset step after a done, not episodes beyond a row's quota)
+    env = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", max_steps=3)
+    env.reset(seed=3)
+    counts, pending, done_eps = np.zeros(4), np.zeros(2, bool), np.zeros(2, int)
+    for a in pol.chosen:
+        _, _, term, trunc, _ = env.step(a)
+        live = ~pending & (done_eps < 2)
+        np.add.at(counts, a[live], 1)
+        done = (term | trunc) & ~pending
+        done_eps += done & (done_eps < 2)
+        pending = done
+    env.close()
+    assert counts.sum() == res["mean_length"] * res["episodes"]
+    assert res["action_frequency"] == pytest.approx((counts / counts.sum()).tolist())
+    assert res["action_frequency"][3] == 0.0
+
+
 def test_drawer_evaluation_breaks_success_down_by_handle_type():
     env = envs.make_vec("DrawerOpening-v0", 2, max_steps=3)
     res = ev.evaluate(ev.RandomBeliefPolicy(5, seed=2), env, episodes=12, seed=9, progress=False)
