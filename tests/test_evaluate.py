@@ -21,7 +21,7 @@ from tactile_bayes.actions import MOVE_DELTAS
 
 KEYS = [
     "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
-    "mean_reward", "reward_se", "mean_length", "length_se", "steps_per_s",
+    "mean_reward", "reward_se", "mean_length", "length_se", "steps_per_s", "action_frequency",
 ]  # fmt: skip
 
 
