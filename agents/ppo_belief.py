@@ -115,7 +115,7 @@ class Args:
     bootstrap_truncation: bool = True
     """bootstrap the value where an episode is truncated (the task's horizon, or a simulator error), as
     for an artificial time limit; ``--no-bootstrap-truncation`` scores the horizon as the episode's end,
-    as OpenAI baselines' PPO2 (which the paper's era used) does: the task has failed there, and the
+    as OpenAI baselines' PPO2 does: the task has failed there, and the
     policy, which does not see the step count, is not paid V(s) for merely staying on the image until it"""
     num_minibatches: int = 4
     """minibatches per epoch"""
@@ -596,9 +596,8 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"--resume: no checkpoint file at {p}")
     try:
         ckpt = torch.load(p, map_location="cpu", weights_only=True)
-    except (
-        Exception
-    ) as err:  # truncated, damaged or not a torch file: torch's own error comes from deep inside
+    # truncated, damaged or not a torch file: torch's own error comes from deep inside its unpickler
+    except Exception as err:
         why = " ".join(str(err).split())  # torch's message spans lines; a user error is one
         why = why if len(why) <= 160 else why[:157] + "..."
         raise CheckpointError(
