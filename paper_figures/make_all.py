@@ -94,9 +94,12 @@ NOT_LEGIBLE = "not legible in the paper"
 # The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table, with the
 # budgets of the committed results (REPRODUCTION.md), so that a missing seed is trained like the others.
 # --sweep-args come last and override them.
-TABLETOP_BUDGET = ["--total-timesteps", "1000000", "--eval-every", "50", "--eval-episodes", "64",
-                   "--final-eval-episodes", "500"]  # fmt: skip
-DRAWER_BUDGET = [*TABLETOP_BUDGET[:1], "250000", *TABLETOP_BUDGET[2:]]
+def training_budget(total_timesteps: int) -> list[str]:
+    return ["--total-timesteps", str(total_timesteps), "--eval-every", "50", "--eval-episodes", "64",
+            "--final-eval-episodes", "500"]  # fmt: skip
+
+
+TABLETOP_BUDGET, DRAWER_BUDGET = training_budget(1_000_000), training_budget(250_000)
 PLAN = [
     ["--agents", "ppo-belief", "ppo-predict", "ppo-gru", "--tasks", "localization", "navigation",
      "--seeds", "1", "2", "3", "--scenes", *SCENES, *TABLETOP_BUDGET, "--episodes", "10000"],
@@ -283,24 +286,31 @@ def orderings(evals) -> list[str]:
     cells = [(task, scene) for task in ("localization", "navigation") for scene in SCENES]
     for task, scene in [*cells, ("drawer", "uncluttered")]:
         where = "drawer" if task == "drawer" else f"{task}, {scene}"
-        b = cell(evals, "ppo-belief", task, scene)
         for other in ("ppo-predict", "ppo-gru", "random-belief"):
-            o = cell(evals, other, task, scene)
-            if b is None or o is None or b[1] is None or o[1] is None:
+            gap = belief_gap(evals, other, task, scene)
+            if gap is None:
                 continue
-            d, se = b[0] - o[0], math.hypot(b[1], o[1])
+            d, se = gap
             verdict = "holds" if d > 2 * se else ("reversed" if d < -2 * se else "not resolved")
             lines.append(
                 f"- {where}: PPO-Belief − {AGENT_LABELS[other]} = {d:+.2f} ± {se:.2f}: "
                 f"the ordering {verdict} at 2 s.e."
             )
-    b, ref = cell(evals, "ppo-belief", "drawer"), cell(evals, "scripted", "drawer")
-    if b is not None and ref is not None and b[1] is not None and ref[1] is not None:
+    gap = belief_gap(evals, "scripted", "drawer")
+    if gap is not None:
         lines.append(
-            f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = {b[0] - ref[0]:+.2f} ± "
-            f"{math.hypot(b[1], ref[1]):.2f}"
+            f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = {gap[0]:+.2f} ± {gap[1]:.2f}"
         )
     return lines
+
+
+def belief_gap(evals, other: str, task: str, scene: str = "uncluttered") -> tuple[float, float] | None:
+    """PPO-Belief's mean reward minus ``other``'s in one cell, with the standard error of the difference;
+    None unless both cells were run with a standard error."""
+    b, o = cell(evals, "ppo-belief", task, scene), cell(evals, other, task, scene)
+    if b is None or o is None or b[1] is None or o[1] is None:
+        return None
+    return b[0] - o[0], math.hypot(b[1], o[1])
 
 
 # ---------------------------------------------------------------------------------------------------
