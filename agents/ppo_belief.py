@@ -995,8 +995,20 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
     bar.close()
     wall = wall_before + (time.perf_counter() - t_start)
     sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)
+    return finish_run(
+        agent_name, args, model, config, evaluate_model, train_env, eval_env, writer,
+        num_updates=num_updates, global_step=global_step, wall=wall, sps=sps, eval_seed=eval_seed,
+        device=device, out_dir=out_dir, ckpt_path=ckpt_path, last_eval=last_eval,
+    )  # fmt: skip
 
-    final = evaluate_model(model, config, eval_env, args.final_eval_episodes, eval_seed, device)
+
+def finish_run(agent_name, args, model, config, evaluate, train_env, eval_env, writer, *, num_updates,
+               global_step, wall, sps, eval_seed, device, out_dir, ckpt_path, last_eval) -> dict:  # fmt: skip
+    """The end of a finished run, shared by the PPO agents: the final evaluation next to random actions on
+    the same episodes, the exported policy, the report, and ``train``'s result dict. ``evaluate`` is the
+    agent's ``evaluate_model(model, config, env, episodes, seed, device)``."""
+    num_actions = config["num_actions"]
+    final = evaluate(model, config, eval_env, args.final_eval_episodes, eval_seed, device)
     rand = run_episodes(random_policy(num_actions, eval_seed), eval_env, args.final_eval_episodes, eval_seed)
     writer.add_scalar("eval/success", final.success_rate, global_step)
     writer.close()

@@ -482,49 +482,11 @@ def train_session(args: Args) -> dict:
     bar.close()
     wall = wall_before + (time.perf_counter() - t_start)
     sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)
-    final = evaluate_model(model, config, eval_env, args.final_eval_episodes, eval_seed, device)
-    rand = pb.run_episodes(
-        pb.random_policy(num_actions, eval_seed), eval_env, args.final_eval_episodes, eval_seed
-    )
-    writer.add_scalar("eval/success", final.success_rate, global_step)
-    writer.close()
-    config.update(
-        {
-            "final": True,
-            "update": num_updates,
-            "global_step": global_step,
-            "wall_time_s": round(wall, 1),
-            "sps": round(global_step / max(wall, 1e-9), 1),
-            "eval": {
-                "episodes": final.episodes,
-                "seed": eval_seed,
-                "success_rate": final.success_rate,
-                "random_success_rate": rand.success_rate,
-            },
-        }
-    )
-    policy_dir = pb.export_policy(model, config, out_dir / "policy")
-    train_env.close()
-    eval_env.close()
-    print(
-        f"\n{AGENT_NAME} on {pb.TASK_IDS[args.task]} after {global_step} steps "
-        f"({wall / 60:.1f} min, {sps:.0f} steps/s):\n"
-        f"  success over {final.episodes} evaluation episodes (seed {eval_seed}): learned policy "
-        f"{final.success_rate:.3f}   random policy {rand.success_rate:.3f}\n"
-        f"  TensorBoard logs: tensorboard --logdir {out_dir}\n"
-        f"  checkpoint:       {ckpt_path}\n"
-        f"  exported policy:  {policy_dir} (analysis.evaluate.load_policy('{policy_dir}'))"
-    )
-    return {
-        "global_step": global_step,
-        "wall_time_s": wall,
-        "sps": sps,
-        "success_rate": final.success_rate,
-        "random_success_rate": rand.success_rate,
-        "output_dir": str(out_dir),
-        "policy_dir": str(policy_dir),
-        "last_eval": last_eval,
-    }
+    return pb.finish_run(
+        AGENT_NAME, args, model, config, evaluate_model, train_env, eval_env, writer,
+        num_updates=num_updates, global_step=global_step, wall=wall, sps=sps, eval_seed=eval_seed,
+        device=device, out_dir=out_dir, ckpt_path=ckpt_path, last_eval=last_eval,
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> dict | None:
