@@ -113,10 +113,10 @@ class Args:
     gae_lambda: float = 0.95
     """GAE lambda"""
     bootstrap_truncation: bool = True
-    """bootstrap the value where an episode is truncated (the task's horizon, or a simulator error), as
-    for an artificial time limit; ``--no-bootstrap-truncation`` scores the horizon as the episode's end,
-    as OpenAI baselines' PPO2 does: the task has failed there, and the
-    policy, which does not see the step count, is not paid V(s) for merely staying on the image until it"""
+    """bootstrap the value where an episode is truncated (the task's horizon, or a simulator error), as for
+    an artificial time limit; ``--no-bootstrap-truncation`` scores the horizon as the episode's end, as
+    OpenAI baselines' PPO2 does: the task has failed there, and a policy that does not see the step count
+    is then not paid V(s) for merely staying on the image until the horizon"""
     num_minibatches: int = 4
     """minibatches per epoch"""
     update_epochs: int = 4

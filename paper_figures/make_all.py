@@ -380,8 +380,12 @@ def iqm_estimates(curves) -> dict:
     return out
 
 
-def fig3(curves, path: Path, iqm: dict) -> None:
+def fig3(curves, path: Path, iqm: dict, random_success: dict | None = None) -> None:
+    """``random_success``: task -> Random-Belief's ``(success, episodes)`` on uncluttered scenes, drawn as a
+    dashed line in the curves' panels: the level a policy must beat to have learned anything."""
     import matplotlib.pyplot as plt
+
+    random_success = random_success or {}
 
     tasks = list(sweep.TASK_IDS)
     fig, axes = plt.subplots(len(tasks), 3, figsize=(13, 3.2 * len(tasks)), squeeze=False)
@@ -413,9 +417,13 @@ def fig3(curves, path: Path, iqm: dict) -> None:
         ax_s.set_xlabel("environment steps")
         ax_w.set_xlabel("wall-clock (min)")
         for ax in (ax_s, ax_w):
+            if task in random_success:
+                rate, n = random_success[task]
+                ax.axhline(rate, color=COLORS["random-belief"], ls="--", lw=1,
+                           label=f"{AGENT_LABELS['random-belief']} ({n:,} episodes)")  # fmt: skip
             ax.set_ylabel(f"{task}: eval success")
             ax.set_ylim(-0.02, 1.02)
-        ax_s.legend(fontsize=7, loc="lower right")
+        ax_s.legend(fontsize=7, loc="best")
         rows = [(a, iqm[(a, task)]) for a in agents if (a, task) in iqm]
         if rows:
             for i, (a, (m, lo, hi, _)) in enumerate(rows):
@@ -535,7 +543,11 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
         write_text_atomic(out / name, text)
     curves = load_curves(results, extra_runs)
     iqm = iqm_estimates(curves) if curves else {}
-    fig3(curves, out / "fig3_training.png", iqm)
+    random_success = {
+        task: (c[0], c[2]) for task in sweep.TASK_IDS
+        if (c := cell(evals, "random-belief", task, key="success_rate")) is not None
+    }  # fmt: skip
+    fig3(curves, out / "fig3_training.png", iqm, random_success)
     policies = fig4_policies(results, fig4_given or {})
     notes = []
     if policies:
