@@ -66,6 +66,57 @@ def squash_tactile(tactile: torch.Tensor) -> torch.Tensor:
     return torch.sign(x) * torch.log1p(x.abs())
 
 
+class ResetGRUSequence(torch.autograd.Function):
+    """``nn.GRU``'s recurrence over ``T`` steps with hidden-state resets, forward and backward by hand.
+
+    With ``gi_t = W_ih x_t + b_ih`` given (split into r, z, n parts like every ``3H`` vector below),
+    ``h'_{t-1} = keep_t * h_{t-1}`` (``keep_t = 0`` where step ``t`` starts an episode) and
+    ``gh_t = W_hh h'_{t-1} + b_hh``::
+
+        r_t = sigmoid(gi_r + gh_r)      z_t = sigmoid(gi_z + gh_z)
+        n_t = tanh(gi_n + r_t * gh_n)   h_t = (1 - z_t) * n_t + z_t * h'_{t-1}
+
+    ``forward(gi (T, B, 3H), h0 (B, H), keep (T, B, 1), W_hh (3H, H), b_hh (3H,)) -> h (T, B, H)``. The
+    backward runs the same steps in reverse (back-propagation through time) and gets ``dW_hh`` and
+    ``db_hh`` from all steps in one product. ``tests/test_agents.py`` checks outputs and gradients
+    against stepping ``nn.GRU`` under autograd, in float64."""
+
+    @staticmethod
+    def forward(ctx, gi, h0, keep, w_hh, b_hh):
+        steps, hid = gi.shape[0], h0.shape[1]
+        prev = gi.new_empty((steps, *h0.shape))  # h'_{t-1}
+        hs, r, z, n, gh_n = (torch.empty_like(prev) for _ in range(5))
+        h = h0
+        for t in range(steps):
+            hp = torch.mul(h, keep[t], out=prev[t])
+            gh = torch.addmm(b_hh, hp, w_hh.t())
+            torch.sigmoid(gi[t, :, :hid] + gh[:, :hid], out=r[t])
+            torch.sigmoid(gi[t, :, hid : 2 * hid] + gh[:, hid : 2 * hid], out=z[t])
+            gh_n[t] = gh[:, 2 * hid :]
+            torch.tanh(torch.addcmul(gi[t, :, 2 * hid :], r[t], gh_n[t]), out=n[t])
+            h = torch.addcmul(n[t], z[t], hp - n[t], out=hs[t])
+        ctx.save_for_backward(keep, w_hh, prev, r, z, n, gh_n)
+        return hs
+
+    @staticmethod
+    def backward(ctx, d_hs):
+        keep, w_hh, prev, r, z, n, gh_n = ctx.saved_tensors
+        steps, batch, hid = prev.shape
+        d_gi = d_hs.new_empty((steps, batch, 3 * hid))
+        d_gh = torch.empty_like(d_gi)
+        dh = torch.zeros_like(d_hs[0])
+        for t in range(steps - 1, -1, -1):
+            dh = dh + d_hs[t]
+            d_an = dh * (1 - z[t]) * (1 - n[t] * n[t])  # through n_t's tanh
+            d_gi[t, :, :hid] = d_gh[t, :, :hid] = d_an * gh_n[t] * r[t] * (1 - r[t])
+            d_gi[t, :, hid : 2 * hid] = d_gh[t, :, hid : 2 * hid] = dh * (prev[t] - n[t]) * z[t] * (1 - z[t])
+            d_gi[t, :, 2 * hid :] = d_an
+            d_gh[t, :, 2 * hid :] = d_an * r[t]
+            dh = (dh * z[t] + d_gh[t] @ w_hh) * keep[t]
+        flat = d_gh.reshape(-1, 3 * hid)
+        return d_gi, dh, None, flat.t() @ prev.reshape(-1, hid), flat.sum(0)
+
+
 class GRUAgent(nn.Module):
     """Image encoder -> [features, tactile, previous action] -> GRU -> policy and value heads."""
 
@@ -99,13 +150,25 @@ class GRUAgent(nn.Module):
 
     def recur(self, inputs, hidden, episode_start):
         """``inputs`` (T * B, D) in time-major order, ``hidden`` (1, B, H), ``episode_start`` (T * B,):
-        the hidden state is zeroed before every step that starts an episode. Returns (T * B, H), hidden."""
+        the hidden state is zeroed before every step that starts an episode. Returns (T * B, H), hidden.
+
+        One step at a time (the rollout, evaluation) goes through ``nn.GRU``. A whole sequence under
+        autograd (the update replaying a rollout) goes through :class:`ResetGRUSequence`, the same
+        equations with the input projection done for all steps at once and a hand-written backward:
+        stepping ``nn.GRU`` 64 times put ~130 autograd nodes per step into the update's backward pass."""
         batch = hidden.shape[1]
         inputs = inputs.reshape((-1, batch, inputs.shape[-1]))
-        starts = episode_start.reshape((-1, batch)).float()
+        keep = 1.0 - episode_start.reshape((-1, batch, 1)).to(hidden.dtype)
+        if inputs.shape[0] > 1 and torch.is_grad_enabled():
+            g = self.gru
+            gi = torch.addmm(g.bias_ih_l0, inputs.flatten(0, 1), g.weight_ih_l0.t()).view(
+                *inputs.shape[:2], -1
+            )
+            out = ResetGRUSequence.apply(gi, hidden[0], keep, g.weight_hh_l0, g.bias_hh_l0)
+            return torch.flatten(out, 0, 1), out[-1:]
         outs = []
-        for x, s in zip(inputs, starts, strict=True):
-            hidden = hidden * (1.0 - s).view(1, -1, 1)
+        for x, k in zip(inputs, keep, strict=True):
+            hidden = hidden * k.view(1, -1, 1)
             out, hidden = self.gru(x.unsqueeze(0), hidden)
             outs.append(out)
         return torch.flatten(torch.cat(outs), 0, 1), hidden

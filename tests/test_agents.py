@@ -236,6 +236,36 @@ def test_gru_recur_resets_exactly_at_episode_starts():
             assert torch.allclose(out[lo:hi, b], ref[:, 0], atol=1e-6), (b, lo)
 
 
+def test_gru_sequence_backward_matches_stepping_nn_gru_under_autograd():
+    """The update's hand-written recurrence (``ResetGRUSequence``) against stepping ``nn.GRU`` one step at a
+    time under autograd, in float64: the outputs and the gradients of the inputs, the initial hidden state
+    and every GRU weight agree to rounding, with resets mid-sequence and a carried-in hidden state."""
+    torch.manual_seed(3)
+    model = ppo_gru.GRUAgent(1, 160, 4, hidden=6).double()
+    T, B = 9, 3
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    starts[2, 0] = starts[5, 0] = starts[0, 1] = starts[8, 2] = True  # row 2 carries h0 for 8 steps
+    inputs = torch.randn(T * B, model.gru.input_size, dtype=torch.float64, requires_grad=True)
+    h0 = torch.randn(1, B, 6, dtype=torch.float64, requires_grad=True)
+    weights = [model.gru.weight_ih_l0, model.gru.weight_hh_l0, model.gru.bias_ih_l0, model.gru.bias_hh_l0]
+    upstream = torch.randn(T * B, 6, dtype=torch.float64)
+
+    def grads(out):
+        return torch.autograd.grad((out * upstream).sum(), [inputs, h0, *weights])
+
+    fused, last = model.recur(inputs, h0, starts.reshape(-1))
+    hidden, steps = h0, []
+    for x, s in zip(inputs.reshape(T, B, -1), starts, strict=True):
+        hidden = hidden * (~s).double().view(1, -1, 1)
+        o, hidden = model.gru(x[None], hidden)
+        steps.append(o[0])
+    stepped = torch.cat(steps)
+    assert torch.allclose(fused, stepped, rtol=0, atol=1e-12)
+    assert torch.allclose(last, hidden, rtol=0, atol=1e-12)
+    for g_fused, g_ref in zip(grads(fused), grads(stepped), strict=True):
+        assert torch.allclose(g_fused, g_ref, rtol=0, atol=1e-10)
+
+
 def _tiny_gru_policy():
     torch.manual_seed(1)
     args = ppo_gru.Args(gru_hidden=8)
