@@ -18,7 +18,10 @@ are applied at evaluation only.
 
 Idempotent and resumable. A job is finished when its artefact exists and loads: for a train job the
 final exported policy (``policy/config.json`` with ``"final": true`` whose weights match their
-SHA-256) and the training curve ``curve.json``; for an eval job its JSON. Finished jobs are skipped,
+SHA-256) and the training curve ``curve.json``; for an eval job its JSON, at the sweep's evaluation seed
+and with at least its ``--episodes`` (a smaller one is run again). A training run in the tree on another
+training budget (``--total-timesteps``, ``--num-envs``, ``--num-steps``, recorded in its curve and its
+checkpoint) stops the sweep with an error rather than be skipped or trained over. Finished jobs are skipped,
 and so is a train job whose curve and evaluations are all there (its weights need not be committed); a
 killed train job is restarted with ``--resume checkpoint.pt`` and continues the same curve. A failed
 job stops the sweep (its log is named); run the same command again to go on.
@@ -54,7 +57,7 @@ from typing import Annotated, Literal, get_args
 import tyro
 
 from analysis.evaluate import AGENTS, ONLY_TASK, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
-from tactile_bayes.cli import ArgumentError, require, run
+from tactile_bayes.cli import ArgumentError, UserError, require, run
 
 PROG = "python -m analysis.sweep"
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,6 +208,17 @@ def final_policy_ok(policy_dir: Path) -> bool:
     return bool(config.get("final"))
 
 
+def checkpoint_args(path: Path) -> dict:
+    """The ``Args`` a training checkpoint was written with (``{}`` if it does not load)."""
+    import torch
+
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - an unreadable checkpoint is the agent's own error to report
+        return {}
+    return dict(ckpt.get("args", {})) if isinstance(ckpt, dict) else {}
+
+
 def load_json(path: Path) -> dict | None:
     try:
         data = json.loads(Path(path).read_text())
@@ -213,16 +227,50 @@ def load_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-def is_done(job: Job, results: Path) -> bool:
+TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps")  # what makes two runs comparable
+
+
+class BudgetMismatch(UserError):
+    """A finished or started training run in the results tree was trained on another budget."""
+
+
+def check_training_budget(recorded: dict, budget: Budget, where: Path) -> None:
+    """Raise :class:`BudgetMismatch` if ``recorded`` (a run's args or curve) has another training budget.
+
+    Neither skipping such a run nor training over it is right: the first would mix budgets in one table
+    silently, the second would destroy a finished run. Keys that ``recorded`` lacks are not compared."""
+    diff = {k: (recorded[k], getattr(budget, k)) for k in TRAINING_BUDGET
+            if k in recorded and recorded[k] != getattr(budget, k)}  # fmt: skip
+    if diff:
+        said = ", ".join(f"--{k.replace('_', '-')} {v[0]} (this sweep asks {v[1]})" for k, v in diff.items())
+        raise BudgetMismatch(
+            f"{where} holds a run trained with {said}: give the sweep that budget, or another --results"
+        )
+
+
+def is_done(job: Job, results: Path, budget: Budget) -> bool:
+    """Whether ``job``'s artefact exists, loads and answers ``budget``.
+
+    An evaluation counts when it used ``budget.eval_seed`` and at least ``budget.episodes`` episodes
+    (else it is run again, and its JSON replaced). A finished training run on another training budget
+    raises :class:`BudgetMismatch`."""
     if job.kind == "train":
         d = train_dir(results, job.agent, job.task, job.seed)
         curve = load_json(d / "curve.json")
-        return final_policy_ok(d / "policy") and curve is not None and "step" in curve
+        if not (final_policy_ok(d / "policy") and curve is not None and "step" in curve):
+            return False
+        check_training_budget(curve, budget, d)
+        return True
     data = load_json(eval_path(results, job))
-    return data is not None and "mean_reward" in data
+    return (
+        data is not None
+        and "mean_reward" in data
+        and data.get("seed") == budget.eval_seed
+        and int(data.get("episodes", 0)) >= budget.episodes
+    )
 
 
-def to_run(jobs: list[Job], results: Path) -> list[Job]:
+def to_run(jobs: list[Job], results: Path, budget: Budget) -> list[Job]:
     """The jobs still to run. A train job whose curve is there and whose evaluations in ``jobs`` are all
     finished is not needed either, so a clone with the curves and JSONs but not the weights retrains
     nothing."""
@@ -232,9 +280,12 @@ def to_run(jobs: list[Job], results: Path) -> list[Job]:
         deps = [
             j for j in jobs if j.kind == "eval" and (j.agent, j.task, j.seed) == (t.agent, t.task, t.seed)
         ]
-        return curve is not None and "step" in curve and all(is_done(j, results) for j in deps)
+        if curve is None or "step" not in curve:
+            return False
+        check_training_budget(curve, budget, train_dir(results, t.agent, t.task, t.seed))
+        return all(is_done(j, results, budget) for j in deps)
 
-    return [j for j in jobs if not is_done(j, results) and not (j.kind == "train" and served(j))]
+    return [j for j in jobs if not is_done(j, results, budget) and not (j.kind == "train" and served(j))]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -281,7 +332,11 @@ def read_curve(run_dir: Path, tag: str = "eval/success") -> dict:
 def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
     from analysis.evaluate import write_json_atomic
 
-    curve = {"agent": agent, "task": task, "seed": seed, **read_curve(run_dir)}
+    from agents.ppo_belief import read_policy_files
+
+    config, _ = read_policy_files(Path(run_dir) / "policy")
+    trained = {k: config["args"][k] for k in TRAINING_BUDGET}
+    curve = {"agent": agent, "task": task, "seed": seed, **trained, **read_curve(run_dir)}
     write_json_atomic(Path(run_dir) / "curve.json", curve)
     return curve
 
@@ -321,13 +376,15 @@ def run_job(job: Job, results: str | os.PathLike, budget: Budget) -> str:
 
     Raises ``RuntimeError`` naming the job and its log when the job's process fails."""
     results = Path(results)
-    if is_done(job, results):
+    if is_done(job, results, budget):
         return "skipped"
     log = results / "logs" / f"{job.name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     d = train_dir(results, job.agent, job.task, job.seed) if job.kind == "train" else None
     if d is not None:
         d.mkdir(parents=True, exist_ok=True)
+        if (d / "checkpoint.pt").is_file():  # a resumed run keeps its own budget: it must be this one
+            check_training_budget(checkpoint_args(d / "checkpoint.pt"), budget, d)
     if d is None or not final_policy_ok(d / "policy"):  # else the finished run only lacks its curve
         env = {
             **os.environ,
@@ -341,7 +398,7 @@ def run_job(job: Job, results: str | os.PathLike, budget: Budget) -> str:
             raise RuntimeError(f"{job.name} failed (exit {proc.returncode}); see {log}")
     if d is not None:
         write_curve(d, job.agent, job.task, job.seed)
-    if not is_done(job, results):
+    if not is_done(job, results, budget):
         raise RuntimeError(f"{job.name} ended without a loadable artefact; see {log}")
     return "done"
 
@@ -355,7 +412,7 @@ def run_local(
 ) -> dict:
     from tqdm.auto import tqdm
 
-    pending = to_run(jobs, results)
+    pending = to_run(jobs, results, budget)
     status = {j.name: "skipped" for j in jobs if j not in pending}
     with tqdm(total=len(pending), unit="job", desc="sweep", disable=not progress, dynamic_ncols=True) as bar:
         for phase in ("train", "eval"):  # evaluations need their trained policies
@@ -380,7 +437,7 @@ def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None 
     if started:
         ray.init(address=address, **(init_kwargs or {}))
     remote = ray.remote(num_cpus=1)(run_job)
-    todo = to_run(jobs, results)
+    todo = to_run(jobs, results, budget)
     status = {j.name: "skipped" for j in jobs if j not in todo}
     try:
         with tqdm(total=len(todo), unit="job", desc="sweep (ray)", disable=not progress) as bar:
@@ -461,7 +518,7 @@ def run_sweep(a: Args) -> dict:
     jobs = check_args(a)
     results = Path(a.results).resolve()  # Ray workers do not share the driver's working directory
     if a.dry_run:
-        todo = to_run(jobs, results)
+        todo = to_run(jobs, results, a.budget)
         for j in jobs:
             print(f"{'todo' if j in todo else 'done'}  {j.name}")
         return {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -54,7 +55,7 @@ def test_local_sweep_resumes_a_killed_run_evaluates_and_skips_finished_jobs(tmp_
                    cwd=sweep.ROOT, capture_output=True)  # fmt: skip
     assert (run_dir / "checkpoint.pt").is_file() and not sweep.final_policy_ok(run_dir / "policy")
     jobs = sweep.build_jobs(["ppo-belief", "random-belief"], ["localization"], [1])
-    assert not any(sweep.is_done(j, results) for j in jobs)
+    assert not any(sweep.is_done(j, results, TINY) for j in jobs)
 
     status = sweep.run_local(jobs, results, TINY, workers=2, progress=False)
     assert set(status.values()) == {"done"} and len(status) == 3
@@ -82,10 +83,40 @@ def test_local_sweep_resumes_a_killed_run_evaluates_and_skips_finished_jobs(tmp_
 
     # a clone with the curve and the evaluation but without the weights retrains nothing
     (run_dir / "policy" / "model.safetensors").unlink()
-    assert not sweep.is_done(jobs[0], results) and sweep.to_run(jobs, results) == []
+    assert not sweep.is_done(jobs[0], results, TINY) and sweep.to_run(jobs, results, TINY) == []
     # ... until an evaluation that needs the policy is missing
     sweep.eval_path(results, jobs[1]).unlink()
-    assert sweep.to_run(jobs, results) == jobs[:2]
+    assert sweep.to_run(jobs, results, TINY) == jobs[:2]
+
+
+def test_finished_jobs_count_only_for_the_budget_asked(tmp_path):
+    results = tmp_path / "sweep"
+    train, ev = sweep.build_jobs(["ppo-belief"], ["localization"], [1])
+    cmd = sweep.job_command(train, results, TINY)
+    subprocess.run(cmd + ["--checkpoint-every", "2", "--stop-after-updates", "1"], check=True, env=ENV,
+                   cwd=sweep.ROOT, capture_output=True)  # fmt: skip
+    longer = dataclasses.replace(TINY, total_timesteps=2 * TINY.total_timesteps)
+    # a started run resumes with its own budget, so resuming it under another one is refused, not done
+    with pytest.raises(sweep.BudgetMismatch, match=r"--total-timesteps 128 \(this sweep asks 256\)"):
+        sweep.run_job(train, results, longer)
+    assert sweep.run_local([train, ev], results, TINY, progress=False) == {train.name: "done", ev.name: "done"}
+    curve = json.loads((sweep.train_dir(results, "ppo-belief", "localization", 1) / "curve.json").read_text())
+    assert (curve["total_timesteps"], curve["num_envs"], curve["num_steps"]) == (128, 2, 16)
+    # a finished run on another budget is neither skipped nor trained over
+    with pytest.raises(sweep.BudgetMismatch, match="another --results"):
+        sweep.to_run([train, ev], results, longer)
+    with pytest.raises(SystemExit) as exit_info:  # one line and status 2 from the command line
+        sweep.main(["--agents", "ppo-belief", "--tasks", "localization", "--results", str(results),
+                    "--total-timesteps", "256", "--num-envs", "2", "--num-steps", "16", "--dry-run"])  # fmt: skip
+    assert exit_info.value.code == 2
+    # an evaluation counts for as many episodes as it ran or fewer, and only at its own seed
+    assert sweep.is_done(ev, results, dataclasses.replace(TINY, episodes=TINY.episodes - 1))
+    assert not sweep.is_done(ev, results, dataclasses.replace(TINY, episodes=TINY.episodes + 1))
+    assert not sweep.is_done(ev, results, dataclasses.replace(TINY, eval_seed=TINY.eval_seed + 1))
+    more = dataclasses.replace(TINY, episodes=TINY.episodes + 2)
+    assert sweep.to_run([train, ev], results, more) == [ev]
+    assert sweep.run_job(ev, results, more) == "done"
+    assert json.loads(sweep.eval_path(results, ev).read_text())["episodes"] == TINY.episodes + 2
 
 
 def test_ray_backend_on_a_local_instance_matches_the_local_backend(tmp_path):
