@@ -330,9 +330,8 @@ def read_curve(run_dir: Path, tag: str = "eval/success") -> dict:
 
 
 def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
-    from analysis.evaluate import write_json_atomic
-
     from agents.ppo_belief import read_policy_files
+    from analysis.evaluate import write_json_atomic
 
     config, _ = read_policy_files(Path(run_dir) / "policy")
     trained = {k: config["args"][k] for k in TRAINING_BUDGET}

@@ -99,7 +99,10 @@ def test_finished_jobs_count_only_for_the_budget_asked(tmp_path):
     # a started run resumes with its own budget, so resuming it under another one is refused, not done
     with pytest.raises(sweep.BudgetMismatch, match=r"--total-timesteps 128 \(this sweep asks 256\)"):
         sweep.run_job(train, results, longer)
-    assert sweep.run_local([train, ev], results, TINY, progress=False) == {train.name: "done", ev.name: "done"}
+    assert sweep.run_local([train, ev], results, TINY, progress=False) == {
+        train.name: "done",
+        ev.name: "done",
+    }
     curve = json.loads((sweep.train_dir(results, "ppo-belief", "localization", 1) / "curve.json").read_text())
     assert (curve["total_timesteps"], curve["num_envs"], curve["num_steps"]) == (128, 2, 16)
     # a finished run on another budget is neither skipped nor trained over
