@@ -429,6 +429,159 @@ def compute_gae(rewards, values, next_value, terminated, truncated, valid, gamma
 
 
 # ---------------------------------------------------------------------------------------------------
+# The PPO objective, and the bookkeeping every PPO agent's loop shares
+
+
+@dataclass
+class LossTerms:
+    """One minibatch's loss terms as logged (tensors, except the clip fraction)."""
+
+    pg_loss: torch.Tensor
+    v_loss: torch.Tensor
+    entropy_loss: torch.Tensor
+    approx_kl: torch.Tensor
+    old_approx_kl: torch.Tensor
+    clipfrac: float = 0.0
+
+    @classmethod
+    def zeros(cls) -> LossTerms:
+        z = torch.zeros(())
+        return cls(z, z, z, z, z)
+
+
+def ppo_loss(args: Args, newlogprob, entropy, newvalue, old_logprob, advantages, returns, old_values):
+    """``(loss, LossTerms)`` of one minibatch: the clipped surrogate, value and entropy terms.
+
+    With ``r = exp(log pi(a|s) - log pi_old(a|s))`` and the (minibatch-normalised) advantages A:
+    ``L = E[max(-A r, -A clip(r, 1 - eps, 1 + eps))] - c_ent E[H] + c_v L_V`` where
+    ``L_V = 0.5 E[max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2)]`` (``--clip-vloss``) or
+    ``0.5 E[(V - R)^2]``. The KL estimates are ``E[-log r]`` and ``E[(r - 1) - log r]``."""
+    logratio = newlogprob - old_logprob
+    ratio = logratio.exp()
+    with torch.no_grad():
+        old_approx_kl = (-logratio).mean()
+        approx_kl = ((ratio - 1) - logratio).mean()
+        clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean().item()
+    if args.norm_adv and len(advantages) > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    pg_loss = torch.max(
+        -advantages * ratio, -advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    ).mean()
+    if args.clip_vloss:
+        v_unclipped = (newvalue - returns) ** 2
+        v_clipped = old_values + torch.clamp(newvalue - old_values, -args.clip_coef, args.clip_coef)
+        v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - returns) ** 2).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - returns) ** 2).mean()
+    entropy_loss = entropy.mean()
+    loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
+    return loss, LossTerms(pg_loss, v_loss, entropy_loss, approx_kl, old_approx_kl, clipfrac)
+
+
+def gradient_step(model: nn.Module, optimizer: torch.optim.Optimizer, loss, max_grad_norm: float) -> None:
+    """One optimiser step on ``loss`` with the gradients' global norm clipped to ``max_grad_norm``."""
+    optimizer.zero_grad()
+    loss.backward()
+    nn.utils.clip_grad_norm_(model.parameters(), max_grad_norm)
+    optimizer.step()
+
+
+def run_output(args: Args, agent_name: str) -> tuple[Path, int]:
+    """The run's folder (``args.output_dir``, by default a new one under ``runs/``, created) and the seed
+    of its evaluation episodes."""
+    if args.output_dir is None:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        args.output_dir = str(Path("runs") / f"{agent_name}-{args.task}-s{args.seed}-{stamp}")
+    out_dir = Path(args.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir, args.seed + 1_000_000 if args.eval_seed is None else args.eval_seed
+
+
+def restore_training_state(ckpt: dict | None, model, optimizer, rng) -> tuple[int, int, float]:
+    """Load a checkpoint's model, optimiser and RNG states; returns ``(first update, global step, wall
+    time so far)`` (``(1, 0, 0.0)`` without a checkpoint)."""
+    if ckpt is None:
+        return 1, 0, 0.0
+    model.load_state_dict(ckpt["model"])
+    optimizer.load_state_dict(ckpt["optimizer"])
+    torch.set_rng_state(ckpt["torch_rng"])
+    rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
+    return int(ckpt["update"]) + 1, int(ckpt["global_step"]), float(ckpt["wall_time"])
+
+
+def record_episode_ends(writer, recent: deque, done, info, ep_ret, ep_len, global_step: int) -> None:
+    """Log the training episodes that ended on this step (``done``) and zero their running sums."""
+    for i in np.flatnonzero(done):
+        success = bool(info["is_success"][i])
+        recent.append((ep_ret[i], ep_len[i], success))
+        writer.add_scalar("charts/episodic_return", ep_ret[i], global_step)
+        writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
+        writer.add_scalar("charts/success", float(success), global_step)
+        ep_ret[i], ep_len[i] = 0.0, 0
+
+
+def log_update(writer, optimizer, terms: LossTerms, clipfracs, sps: float, global_step: int) -> None:
+    """The per-update scalars: learning rate, the last minibatch's losses and KL, the mean clip fraction, SPS."""
+    writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
+    writer.add_scalar("losses/value_loss", terms.v_loss.item(), global_step)
+    writer.add_scalar("losses/policy_loss", terms.pg_loss.item(), global_step)
+    writer.add_scalar("losses/entropy", terms.entropy_loss.item(), global_step)
+    writer.add_scalar("losses/old_approx_kl", terms.old_approx_kl.item(), global_step)
+    writer.add_scalar("losses/approx_kl", terms.approx_kl.item(), global_step)
+    writer.add_scalar("losses/clipfrac", float(np.mean(clipfracs)) if clipfracs else 0.0, global_step)
+    writer.add_scalar("charts/SPS", sps, global_step)
+
+
+def log_evaluation(writer, res: EvalResult, global_step: int) -> None:
+    writer.add_scalar("eval/success", res.success_rate, global_step)
+    writer.add_scalar("eval/episodic_return", res.mean_reward, global_step)
+    writer.add_scalar("eval/episodic_length", res.mean_length, global_step)
+
+
+def write_boundary(ckpt_path: Path, agent_name: str, args: Args, model, optimizer, rng, config: dict, *,
+                   update: int, num_updates: int, global_step: int, wall: float,
+                   update_threads: int) -> None:  # fmt: skip
+    """At a checkpoint boundary: the full checkpoint, and (before the last update) a non-final exported
+    policy, so that a run stopped for good still leaves a usable one."""
+    save_checkpoint(
+        ckpt_path,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "agent": agent_name,
+            "args": asdict(args),
+            "update": update,
+            "global_step": global_step,
+            "wall_time": wall,
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "numpy_rng": json.dumps(rng.bit_generator.state),
+            "update_threads_used": update_threads,
+        },
+    )
+    if update < num_updates:
+        progress = {
+            "final": False,
+            "global_step": global_step,
+            "update": update,
+            "wall_time_s": round(wall, 1),
+            "sps": round(global_step / max(wall, 1e-9), 1),
+        }
+        export_policy(model, {**config, **progress}, ckpt_path.parent / "policy")
+
+
+def stop_run(bar, writer, train_env, eval_env, *, update: int, num_updates: int, global_step: int,
+             ckpt_path: Path) -> dict:  # fmt: skip
+    """Close a run stopped by ``--stop-after-updates`` and say how to continue it."""
+    bar.close()
+    writer.close()
+    train_env.close()
+    eval_env.close()
+    print(f"stopped after update {update}/{num_updates}; continue with --resume {ckpt_path}")
+    return {"global_step": global_step, "stopped_at_update": update, "checkpoint": str(ckpt_path)}
+
+
+# ---------------------------------------------------------------------------------------------------
 # Policy export (JSON config + safetensors, checksummed) and loading
 
 
@@ -777,12 +930,7 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
     update_threads = update_thread_count(args)
     torch.set_num_threads(args.torch_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    if args.output_dir is None:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        args.output_dir = str(Path("runs") / f"{agent_name}-{args.task}-s{args.seed}-{stamp}")
-    out_dir = Path(args.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    eval_seed = args.seed + 1_000_000 if args.eval_seed is None else args.eval_seed
+    out_dir, eval_seed = run_output(args, agent_name)
 
     env_fn = make_env if env_fn is None else env_fn
     train_env = env_fn(args, args.num_envs)
@@ -799,14 +947,7 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
     # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     rng = np.random.default_rng(args.seed)
-    start_update, global_step, wall_before = 1, 0, 0.0
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["torch_rng"])
-        rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
-        start_update, global_step = int(ckpt["update"]) + 1, int(ckpt["global_step"])
-        wall_before = float(ckpt["wall_time"])
+    start_update, global_step, wall_before = restore_training_state(ckpt, model, optimizer, rng)
 
     from torch.utils.tensorboard import SummaryWriter
     from tqdm.auto import tqdm
@@ -869,13 +1010,7 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
             ep_ret += np.where(live, r, 0.0)
             ep_len += live
             done = (term | trunc) & live
-            for i in np.flatnonzero(done):
-                success = bool(info["is_success"][i])
-                recent.append((ep_ret[i], ep_len[i], success))
-                writer.add_scalar("charts/episodic_return", ep_ret[i], global_step)
-                writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
-                writer.add_scalar("charts/success", float(success), global_step)
-                ep_ret[i], ep_len[i] = 0.0, 0
+            record_episode_ends(writer, recent, done, info, ep_ret, ep_len, global_step)
             pending = done
 
         with torch.inference_mode():
@@ -888,8 +1023,7 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
         b_obs = obs_buf.reshape((-1, len(channels), 64, 64))
         b_logprobs, b_actions = logprobs.reshape(-1), actions.reshape(-1)
         b_adv, b_ret, b_val = advantages.reshape(-1), returns.reshape(-1), values.reshape(-1)
-        clipfracs, approx_kl, old_approx_kl = [], torch.zeros(()), torch.zeros(())
-        pg_loss = v_loss = entropy_loss = torch.zeros(())
+        clipfracs, loss_terms = [], LossTerms.zeros()
         torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
         for _epoch in range(args.update_epochs):
             order = rng.permutation(idx_valid)
@@ -898,33 +1032,11 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
                     continue
                 mb_t = torch.as_tensor(mb, device=device)
                 _, newlogprob, entropy, newvalue = model.get_action_and_value(b_obs[mb_t], b_actions[mb_t])
-                logratio = newlogprob - b_logprobs[mb_t]
-                ratio = logratio.exp()
-                with torch.no_grad():
-                    old_approx_kl = (-logratio).mean()
-                    approx_kl = ((ratio - 1) - logratio).mean()
-                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
-                mb_adv = b_adv[mb_t]
-                if args.norm_adv and len(mb) > 1:
-                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-                pg_loss = torch.max(
-                    -mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                ).mean()
-                if args.clip_vloss:
-                    v_unclipped = (newvalue - b_ret[mb_t]) ** 2
-                    v_clipped = b_val[mb_t] + torch.clamp(
-                        newvalue - b_val[mb_t], -args.clip_coef, args.clip_coef
-                    )
-                    v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - b_ret[mb_t]) ** 2).mean()
-                else:
-                    v_loss = 0.5 * ((newvalue - b_ret[mb_t]) ** 2).mean()
-                entropy_loss = entropy.mean()
-                loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
-                optimizer.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
-                optimizer.step()
-            if args.target_kl is not None and approx_kl > args.target_kl:
+                loss, loss_terms = ppo_loss(args, newlogprob, entropy, newvalue, b_logprobs[mb_t], b_adv[mb_t],
+                                       b_ret[mb_t], b_val[mb_t])  # fmt: skip
+                clipfracs.append(loss_terms.clipfrac)
+                gradient_step(model, optimizer, loss, args.max_grad_norm)
+            if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                 break
         torch.set_num_threads(args.torch_threads)
 
@@ -933,25 +1045,15 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
         explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
         elapsed = time.perf_counter() - t_start
         sps = steps_this_session / max(elapsed, 1e-9)
-        writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
-        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
-        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
-        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
-        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
-        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
-        writer.add_scalar("losses/clipfrac", float(np.mean(clipfracs)) if clipfracs else 0.0, global_step)
+        log_update(writer, optimizer, loss_terms, clipfracs, sps, global_step)
         writer.add_scalar("losses/explained_variance", explained_var, global_step)
-        writer.add_scalar("charts/SPS", sps, global_step)
         bar.update(batch_size)
         if recent:
             bar.set_postfix(success=f"{np.mean([e[2] for e in recent]):.2f}", sps=f"{sps:.0f}")
 
         if args.eval_every > 0 and update % args.eval_every == 0 and update < num_updates:
-            res = evaluate_model(model, config, eval_env, args.eval_episodes, eval_seed, device)
-            last_eval = res
-            writer.add_scalar("eval/success", res.success_rate, global_step)
-            writer.add_scalar("eval/episodic_return", res.mean_reward, global_step)
-            writer.add_scalar("eval/episodic_length", res.mean_length, global_step)
+            last_eval = evaluate_model(model, config, eval_env, args.eval_episodes, eval_seed, device)
+            log_evaluation(writer, last_eval, global_step)
         boundary = update % args.checkpoint_every == 0
         stopping = (
             boundary
@@ -959,39 +1061,12 @@ def train_session(args: Args, agent_name: str, belief_transform: str | None, env
             and update - start_update + 1 >= args.stop_after_updates
         )
         if boundary or update == num_updates:
-            save_checkpoint(
-                ckpt_path,
-                {
-                    "format": CHECKPOINT_FORMAT,
-                    "agent": agent_name,
-                    "args": asdict(args),
-                    "update": update,
-                    "global_step": global_step,
-                    "wall_time": wall_before + elapsed,
-                    "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "numpy_rng": json.dumps(rng.bit_generator.state),
-                    "update_threads_used": update_threads,
-                },
-            )
-            if update < num_updates:  # a usable policy at every boundary, should the run be stopped for good
-                wall_now = wall_before + elapsed
-                progress = {
-                    "final": False,
-                    "global_step": global_step,
-                    "update": update,
-                    "wall_time_s": round(wall_now, 1),
-                    "sps": round(global_step / max(wall_now, 1e-9), 1),
-                }
-                export_policy(model, {**config, **progress}, out_dir / "policy")
+            write_boundary(ckpt_path, agent_name, args, model, optimizer, rng, config, update=update,
+                           num_updates=num_updates, global_step=global_step, wall=wall_before + elapsed,
+                           update_threads=update_threads)  # fmt: skip
         if stopping and update < num_updates:
-            bar.close()
-            writer.close()
-            train_env.close()
-            eval_env.close()
-            print(f"stopped after update {update}/{num_updates}; continue with --resume {ckpt_path}")
-            return {"global_step": global_step, "stopped_at_update": update, "checkpoint": str(ckpt_path)}
+            return stop_run(bar, writer, train_env, eval_env, update=update, num_updates=num_updates,
+                            global_step=global_step, ckpt_path=ckpt_path)  # fmt: skip
     bar.close()
     wall = wall_before + (time.perf_counter() - t_start)
     sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)

@@ -28,7 +28,6 @@ Recurrent PPO details:
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections import deque
@@ -316,13 +315,7 @@ def train_session(args: Args) -> dict:
     update_threads = pb.update_thread_count(args)
     torch.set_num_threads(args.torch_threads)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    if args.output_dir is None:
-        args.output_dir = str(
-            Path("runs") / f"{AGENT_NAME}-{args.task}-s{args.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
-        )
-    out_dir = Path(args.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    eval_seed = args.seed + 1_000_000 if args.eval_seed is None else args.eval_seed
+    out_dir, eval_seed = pb.run_output(args, AGENT_NAME)
 
     train_env = pb.make_env(args, B)
     eval_env = pb.make_env(args, min(B, 8))
@@ -340,14 +333,7 @@ def train_session(args: Args) -> dict:
     # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
     optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
     rng = np.random.default_rng(args.seed)
-    start_update, global_step, wall_before = 1, 0, 0.0
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["torch_rng"])
-        rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
-        start_update, global_step = int(ckpt["update"]) + 1, int(ckpt["global_step"])
-        wall_before = float(ckpt["wall_time"])
+    start_update, global_step, wall_before = pb.restore_training_state(ckpt, model, optimizer, rng)
 
     from torch.utils.tensorboard import SummaryWriter
     from tqdm.auto import tqdm
@@ -412,13 +398,7 @@ def train_session(args: Args) -> dict:
             ep_ret += np.where(live, r, 0.0)
             ep_len += live
             done = (term | trunc) & live
-            for i in np.flatnonzero(done):
-                success = bool(info["is_success"][i])
-                recent.append((ep_ret[i], ep_len[i], success))
-                writer.add_scalar("charts/episodic_return", ep_ret[i], global_step)
-                writer.add_scalar("charts/episodic_length", ep_len[i], global_step)
-                writer.add_scalar("charts/success", float(success), global_step)
-                ep_ret[i], ep_len[i] = 0.0, 0
+            pb.record_episode_ends(writer, recent, done, info, ep_ret, ep_len, global_step)
             # the observation after an autoreset step is the first of a new episode
             episode_start = torch.as_tensor(pending, device=device)
             prev_action = action
@@ -434,8 +414,7 @@ def train_session(args: Args) -> dict:
         )
 
         envs_per_mb = B // args.num_minibatches
-        clipfracs, approx_kl, old_approx_kl = [], torch.zeros(()), torch.zeros(())
-        pg_loss = v_loss = entropy_loss = torch.zeros(())
+        clipfracs, loss_terms = [], pb.LossTerms.zeros()
         torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
         for _epoch in range(args.update_epochs):
             env_order = rng.permutation(B)
@@ -452,56 +431,29 @@ def train_session(args: Args) -> dict:
                     start_buf[:, mb_envs].reshape(-1),
                     actions[:, mb_envs].reshape(-1),
                 )
-                newlogprob, entropy, newvalue = newlogprob[m], entropy[m], newvalue[m]
-                mb_logp = logprobs[:, mb_envs].reshape(-1)[m]
-                mb_adv = advantages[:, mb_envs].reshape(-1)[m]
-                mb_ret = returns[:, mb_envs].reshape(-1)[m]
-                mb_val = values[:, mb_envs].reshape(-1)[m]
-                logratio = newlogprob - mb_logp
-                ratio = logratio.exp()
-                with torch.no_grad():
-                    old_approx_kl = (-logratio).mean()
-                    approx_kl = ((ratio - 1) - logratio).mean()
-                    clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
-                if args.norm_adv and len(mb_adv) > 1:
-                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-                pg_loss = torch.max(
-                    -mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
-                ).mean()
-                if args.clip_vloss:
-                    v_clipped = mb_val + torch.clamp(newvalue - mb_val, -args.clip_coef, args.clip_coef)
-                    v_loss = 0.5 * torch.max((newvalue - mb_ret) ** 2, (v_clipped - mb_ret) ** 2).mean()
-                else:
-                    v_loss = 0.5 * ((newvalue - mb_ret) ** 2).mean()
-                entropy_loss = entropy.mean()
-                loss = pg_loss - args.ent_coef * entropy_loss + args.vf_coef * v_loss
-                optimizer.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
-                optimizer.step()
-            if args.target_kl is not None and approx_kl > args.target_kl:
+                # (T, B) buffers -> this minibatch's valid steps, in the order of its sequences
+                old_logp, adv, ret, old_val = (
+                    x[:, mb_envs].reshape(-1)[m] for x in (logprobs, advantages, returns, values)
+                )
+                loss, loss_terms = pb.ppo_loss(
+                    args, newlogprob[m], entropy[m], newvalue[m], old_logp, adv, ret, old_val
+                )
+                clipfracs.append(loss_terms.clipfrac)
+                pb.gradient_step(model, optimizer, loss, args.max_grad_norm)
+            if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                 break
         torch.set_num_threads(args.torch_threads)
 
         elapsed = time.perf_counter() - t_start
         sps = steps_this_session / max(elapsed, 1e-9)
-        writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
-        writer.add_scalar("losses/value_loss", v_loss.item(), global_step)
-        writer.add_scalar("losses/policy_loss", pg_loss.item(), global_step)
-        writer.add_scalar("losses/entropy", entropy_loss.item(), global_step)
-        writer.add_scalar("losses/old_approx_kl", old_approx_kl.item(), global_step)
-        writer.add_scalar("losses/approx_kl", approx_kl.item(), global_step)
-        writer.add_scalar("losses/clipfrac", float(np.mean(clipfracs)) if clipfracs else 0.0, global_step)
-        writer.add_scalar("charts/SPS", sps, global_step)
+        pb.log_update(writer, optimizer, loss_terms, clipfracs, sps, global_step)
         bar.update(batch_size)
         if recent:
             bar.set_postfix(success=f"{np.mean([e[2] for e in recent]):.2f}", sps=f"{sps:.0f}")
 
         if args.eval_every > 0 and update % args.eval_every == 0 and update < num_updates:
             last_eval = evaluate_model(model, config, eval_env, args.eval_episodes, eval_seed, device)
-            writer.add_scalar("eval/success", last_eval.success_rate, global_step)
-            writer.add_scalar("eval/episodic_return", last_eval.mean_reward, global_step)
-            writer.add_scalar("eval/episodic_length", last_eval.mean_length, global_step)
+            pb.log_evaluation(writer, last_eval, global_step)
         boundary = update % args.checkpoint_every == 0
         stopping = (
             boundary
@@ -509,39 +461,12 @@ def train_session(args: Args) -> dict:
             and (update - start_update + 1 >= args.stop_after_updates)
         )
         if boundary or update == num_updates:
-            pb.save_checkpoint(
-                ckpt_path,
-                {
-                    "format": pb.CHECKPOINT_FORMAT,
-                    "agent": AGENT_NAME,
-                    "args": asdict(args),
-                    "update": update,
-                    "global_step": global_step,
-                    "wall_time": wall_before + elapsed,
-                    "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "numpy_rng": json.dumps(rng.bit_generator.state),
-                    "update_threads_used": update_threads,
-                },
-            )
-            if update < num_updates:
-                wall_now = wall_before + elapsed
-                progress = {
-                    "final": False,
-                    "global_step": global_step,
-                    "update": update,
-                    "wall_time_s": round(wall_now, 1),
-                    "sps": round(global_step / max(wall_now, 1e-9), 1),
-                }
-                pb.export_policy(model, {**config, **progress}, out_dir / "policy")
+            pb.write_boundary(ckpt_path, AGENT_NAME, args, model, optimizer, rng, config, update=update,
+                              num_updates=num_updates, global_step=global_step, wall=wall_before + elapsed,
+                              update_threads=update_threads)  # fmt: skip
         if stopping and update < num_updates:
-            bar.close()
-            writer.close()
-            train_env.close()
-            eval_env.close()
-            print(f"stopped after update {update}/{num_updates}; continue with --resume {ckpt_path}")
-            return {"global_step": global_step, "stopped_at_update": update, "checkpoint": str(ckpt_path)}
+            return pb.stop_run(bar, writer, train_env, eval_env, update=update, num_updates=num_updates,
+                               global_step=global_step, ckpt_path=ckpt_path)  # fmt: skip
     bar.close()
     wall = wall_before + (time.perf_counter() - t_start)
     sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)

@@ -195,9 +195,64 @@ def test_without_bootstrap_truncation_the_horizon_is_scored_like_a_termination()
     as_float = lambda a: torch.as_tensor(a[None, :1], dtype=torch.float32)  # noqa: E731
     for boot, expected in ((True, 0.9 * 0.6 - 0.3), (False, -0.3)):
         t, tr = pb.scored_ends(np.array([False]), np.array([True]), boot)
-        adv, _ = pb.compute_gae(rewards, values, torch.tensor([0.6]), as_float(t), as_float(tr), valid, 0.9, 0.95)
+        adv, _ = pb.compute_gae(
+            rewards, values, torch.tensor([0.6]), as_float(t), as_float(tr), valid, 0.9, 0.95
+        )
         assert adv.item() == pytest.approx(expected, abs=1e-6)
     assert pb.Args().bootstrap_truncation  # the default keeps the horizon an artificial cut
+
+
+# -- the PPO objective, sample by sample ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("norm_adv", [False, True])
+@pytest.mark.parametrize("clip_vloss", [False, True])
+def test_ppo_loss_matches_the_clipped_objective_written_sample_by_sample(norm_adv, clip_vloss):
+    eps, c_ent, c_v = 0.2, 0.01, 0.5
+    args = pb.Args(clip_coef=eps, ent_coef=c_ent, vf_coef=c_v, norm_adv=norm_adv, clip_vloss=clip_vloss)
+    # ratios inside and on both sides of the clip, with advantages of both signs; values moved inside
+    # and beyond the value clip
+    ratio = [1.0, 1.5, 0.6, 1.1, 0.5, 1.3]
+    adv = [0.7, 1.2, -0.4, -2.0, 0.9, -0.3]
+    old_lp = [-1.2, -0.3, -2.0, -0.7, -1.0, -1.6]
+    new_v, old_v, ret = (
+        [0.5, 1.0, -0.2, 0.3, 0.0, 0.8],
+        [0.4, 0.1, 0.3, 0.35, -0.5, 0.9],
+        [1.0, 0.2, 0.1, 0.3, 0.4, 0.0],
+    )
+    ent = [1.3, 1.1, 0.9, 1.2, 1.0, 1.38]
+    n = len(ratio)
+    a = np.array(adv, np.float64)
+    if norm_adv:
+        a = (a - a.mean()) / (a.std(ddof=1) + 1e-8)
+    pg = vf = 0.0
+    for i in range(n):
+        r = ratio[i]
+        pg += max(-a[i] * r, -a[i] * min(max(r, 1 - eps), 1 + eps)) / n
+        unclipped = (new_v[i] - ret[i]) ** 2
+        moved = old_v[i] + min(max(new_v[i] - old_v[i], -eps), eps)
+        vf += 0.5 * (max(unclipped, (moved - ret[i]) ** 2) if clip_vloss else unclipped) / n
+    expected = pg - c_ent * np.mean(ent) + c_v * vf
+    t = lambda x: torch.tensor(x, dtype=torch.float64)  # noqa: E731
+    new_lp = t(old_lp) + torch.log(t(ratio))
+    new_lp.requires_grad_(True)
+    loss, terms = pb.ppo_loss(args, new_lp, t(ent), t(new_v), t(old_lp), t(adv), t(ret), t(old_v))
+    assert loss.item() == pytest.approx(expected, abs=1e-12)
+    assert terms.pg_loss.item() == pytest.approx(pg, abs=1e-12)
+    assert terms.v_loss.item() == pytest.approx(vf, abs=1e-12)
+    assert terms.clipfrac == pytest.approx(np.mean([abs(r - 1) > eps for r in ratio]))
+    logr = np.log(ratio)
+    assert terms.approx_kl.item() == pytest.approx(
+        np.mean([(r - 1) - lr for r, lr in zip(ratio, logr, strict=True)]), abs=1e-12
+    )
+    assert terms.old_approx_kl.item() == pytest.approx(-logr.mean(), abs=1e-12)
+    # the clipped side carries no policy gradient: a sample whose ratio is past the clip in the
+    # direction its advantage pushes gets none
+    loss.backward()
+    grad = new_lp.grad.numpy()
+    for i in range(n):
+        pushed_past = (a[i] > 0 and ratio[i] > 1 + eps) or (a[i] < 0 and ratio[i] < 1 - eps)
+        assert (grad[i] == 0.0) == pushed_past, i
 
 
 def test_real_env_truncation_returns_the_final_observation_then_an_autoreset_step():
