@@ -12,8 +12,9 @@ Writes into ``paper_figures/``:
   rates): the paper's number beside ours in every cell, mean episodic reward x 100 +- standard error.
   A cell with no result says "not run".
 * ``fig3_training.png``: evaluation success against environment steps and against wall-clock, per agent
-  and task (mean over training seeds, 95 % bootstrap band over seeds), and the final success as the
-  interquartile mean with stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds.
+  and task (mean over training seeds, 95 % bootstrap band over seeds), and the final success (each
+  seed's uncluttered evaluation, the tables' episodes) as the interquartile mean with
+  stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds.
 * ``fig4_belief_sequence.png``: one PPO-Belief episode per task (localisation, navigation), the belief
   over the depth image at each step, the true and estimated pixels and the trajectory.
 * ``SUMMARY.md``: what was found, the paper's claimed orderings checked against our standard errors.
@@ -90,6 +91,7 @@ PAPER_NOISE = {
     ("localization", "on", 0.05): (94.38, 0.23), ("navigation", "on", 0.05): (86.78, 0.33),
 }  # fmt: skip
 NOT_LEGIBLE = "not legible in the paper"
+
 
 # The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table, with the
 # budgets of the committed results (REPRODUCTION.md), so that a missing seed is trained like the others.
@@ -348,20 +350,39 @@ def mean_band(xs, ys, rng, reps: int = 2000):
     return grid, mean, np.percentile(boots, [2.5, 97.5], axis=0)
 
 
-def iqm_estimates(curves) -> dict:
-    """``{(agent, task): (iqm, lo, hi, n_seeds)}`` of the final evaluation success, for >= 2 seeds; the
-    key ``(agent, "all")`` aggregates the tasks over the seeds they share (stratified over tasks)."""
+def final_success(evals) -> dict:
+    """``{agent: {task: {seed: success}}}``: each training seed's success in its evaluation on uncluttered
+    scenes without noise (the tables' episodes, at the evaluation seed every seed shares)."""
+    final: dict = {}
+    for e in evals:
+        seeded = e["policy"][1:].isdigit()
+        if (
+            seeded
+            and e["scene"] == "uncluttered"
+            and e["transition_noise"] == 0
+            and e["observation_noise"] == 0
+        ):
+            final.setdefault(e["agent"], {}).setdefault(e["task"], {})[int(e["policy"][1:])] = e[
+                "success_rate"
+            ]
+    return final
+
+
+def iqm_estimates(evals) -> dict:
+    """``{(agent, task): (iqm, lo, hi, n_seeds)}`` of :func:`final_success` for >= 2 seeds; the key
+    ``(agent, "all")`` aggregates the tasks over the seeds they share (stratified over tasks).
+
+    The evaluations rather than the curves' last points: thousands of episodes per seed at one shared
+    evaluation seed, where the curves end on a few hundred at a seed of each run's own, so the spread
+    across seeds is the training's and not the last evaluation's sampling noise."""
     try:
         from rliable import library as rly
         from rliable import metrics
     except ImportError as err:
         raise RuntimeError('Fig. 3\'s IQM needs rliable: pip install -e ".[figures]"') from err
 
-    final = {}
-    for c in curves:
-        final.setdefault(c["agent"], {}).setdefault(c["task"], {})[c["seed"]] = c["value"][-1]
     scores = {}
-    for agent, tasks in final.items():
+    for agent, tasks in final_success(evals).items():
         for task, by_seed in tasks.items():
             if len(by_seed) >= 2:
                 scores[(agent, task)] = np.array([by_seed[s] for s in sorted(by_seed)], float)[:, None]
@@ -542,7 +563,7 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
     for name, text in tables.items():
         write_text_atomic(out / name, text)
     curves = load_curves(results, extra_runs)
-    iqm = iqm_estimates(curves) if curves else {}
+    iqm = iqm_estimates(evals)
     random_success = {
         task: (c[0], c[2]) for task in sweep.TASK_IDS
         if (c := cell(evals, "random-belief", task, key="success_rate")) is not None
@@ -583,7 +604,9 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
         "",
         *(orderings(evals) or ["No cell has both agents evaluated yet."]),
         "",
-        "## Final evaluation success across training seeds (IQM, 95 % stratified-bootstrap CI, rliable)",
+        "## Final success across training seeds (IQM, 95 % stratified-bootstrap CI, rliable)",
+        "",
+        "Each seed's success over its evaluation episodes on uncluttered scenes (the tables' evaluations).",
         "",
         *([f"- {AGENT_LABELS[a]}, {t}: {m:.3f} [{lo:.3f}, {hi:.3f}] over {n} seeds"
            for (a, t), (m, lo, hi, n) in sorted(iqm.items())] or ["No agent has >= 2 seeds yet."]),

@@ -80,16 +80,27 @@ def test_orderings_are_checked_at_two_standard_errors_on_every_task(tmp_path):
     )
     assert lines[1].startswith("- drawer: PPO-Belief − Random-Belief = +74.00") and "holds" in lines[1]
     gap_se = math.hypot(1.0, 0.4)
-    assert lines[2] == f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = -16.00 ± {gap_se:.2f}"
+    assert (
+        lines[2]
+        == f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = -16.00 ± {gap_se:.2f}"
+    )
     assert len(lines) == 3  # no cell without both agents
 
 
-def test_iqm_is_rliables_interquartile_mean_of_final_success():
+def test_iqm_is_rliables_interquartile_mean_of_each_seeds_evaluation():
     pytest.importorskip("rliable", reason='rliable is not installed (pip install -e ".[figures]")')
     finals = [0.2, 0.9, 0.5, 0.6]
     curves = [{"agent": "ppo-belief", "task": "localization", "seed": s, "step": [10, 20], "wall_s": [1, 2],
                "value": [0.0, v]} for s, v in enumerate(finals)]  # fmt: skip
-    m, lo, hi, n = mk.iqm_estimates(curves)[("ppo-belief", "localization")]
+    base = {"agent": "ppo-belief", "task": "localization", "scene": "uncluttered", "transition_noise": 0.0,
+            "observation_noise": 0.0}  # fmt: skip
+    evals = [{**base, "policy": f"s{s}", "success_rate": v} for s, v in enumerate(finals)]
+    # neither another scene, a noisy evaluation nor the shipped policy is a seed's final success
+    evals += [{**base, "policy": "s0", "scene": "mesh", "success_rate": 1.0},
+              {**base, "policy": "s1", "transition_noise": 0.1, "success_rate": 1.0},
+              {**base, "policy": "shipped", "success_rate": 1.0}]  # fmt: skip
+    assert mk.final_success(evals) == {"ppo-belief": {"localization": dict(enumerate(finals))}}
+    m, lo, hi, n = mk.iqm_estimates(evals)[("ppo-belief", "localization")]
     assert n == 4 and m == pytest.approx(np.mean(sorted(finals)[1:3]))  # 4 runs: the middle two
     assert min(finals) <= lo <= m <= hi <= max(finals)
     grid, mean, band = mk.mean_band([np.array(c["step"]) for c in curves], [c["value"] for c in curves],
