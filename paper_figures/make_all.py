@@ -452,8 +452,9 @@ def fig3(curves, path: Path, iqm: dict, random_success: dict | None = None) -> N
             ax_f.set_yticks(
                 range(len(rows)), [f"{AGENT_LABELS[a]} ({plural(v[3], 'seed')})" for a, v in rows], fontsize=8
             )
-            ax_f.set_xlabel("final success: IQM, 95 % stratified-bootstrap CI")
+            ax_f.set_xlabel("final success: IQM, 95 % stratified-\nbootstrap CI over seeds (rliable)")
             ax_f.set_xlim(-0.02, 1.02)
+            ax_f.set_ylim(-0.75, len(rows) - 0.25)
         else:
             ax_f.text(0.5, 0.5, "IQM needs >= 2 seeds", ha="center", va="center", transform=ax_f.transAxes)
             ax_f.set_xticks([])
