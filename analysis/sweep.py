@@ -208,17 +208,6 @@ def final_policy_ok(policy_dir: Path) -> bool:
     return bool(config.get("final"))
 
 
-def checkpoint_args(path: Path) -> dict:
-    """The ``Args`` a training checkpoint was written with (``{}`` if it does not load)."""
-    import torch
-
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # noqa: BLE001 - an unreadable checkpoint is the agent's own error to report
-        return {}
-    return dict(ckpt.get("args", {})) if isinstance(ckpt, dict) else {}
-
-
 def load_json(path: Path) -> dict | None:
     try:
         data = json.loads(Path(path).read_text())
@@ -383,7 +372,9 @@ def run_job(job: Job, results: str | os.PathLike, budget: Budget) -> str:
     if d is not None:
         d.mkdir(parents=True, exist_ok=True)
         if (d / "checkpoint.pt").is_file():  # a resumed run keeps its own budget: it must be this one
-            check_training_budget(checkpoint_args(d / "checkpoint.pt"), budget, d)
+            from agents.ppo_belief import load_checkpoint  # a damaged file: the CheckpointError that names it
+
+            check_training_budget(load_checkpoint(d / "checkpoint.pt")["args"], budget, d)
     if d is None or not final_policy_ok(d / "policy"):  # else the finished run only lacks its curve
         env = {
             **os.environ,
