@@ -355,16 +355,10 @@ def final_success(evals) -> dict:
     scenes without noise (the tables' episodes, at the evaluation seed every seed shares)."""
     final: dict = {}
     for e in evals:
-        seeded = e["policy"][1:].isdigit()
-        if (
-            seeded
-            and e["scene"] == "uncluttered"
-            and e["transition_noise"] == 0
-            and e["observation_noise"] == 0
-        ):
-            final.setdefault(e["agent"], {}).setdefault(e["task"], {})[int(e["policy"][1:])] = e[
-                "success_rate"
-            ]
+        noise_free = (e["scene"], e["transition_noise"], e["observation_noise"]) == ("uncluttered", 0, 0)
+        if e["policy"][1:].isdigit() and noise_free:  # s<seed>: a policy the sweep trained
+            seed = int(e["policy"][1:])
+            final.setdefault(e["agent"], {}).setdefault(e["task"], {})[seed] = e["success_rate"]
     return final
 
 
