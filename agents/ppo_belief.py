@@ -147,6 +147,12 @@ class Args:
     """episode horizon in actions (None: the task's, 32 on the tabletop and 16 for the drawer)"""
     env_filter: str | None = None
     """registered belief filter the environments run (None: envs' default)"""
+    belief_boundary: Literal["stay", "exit"] = "stay"
+    """the belief's rule for a pixel move off the image (envs' ``belief_boundary``): "stay" keeps the filter's
+    own (the shipped filter keeps the probability on the edge, what every shipped policy was trained
+    with); "exit" drops it, so the belief is conditioned on the hand still being on the image, as it is
+    while the episode runs. Under "stay" the probability piles up on the border the hand walked towards,
+    and the belief's maximum sits there in about half of a random walk's steps"""
     device: str = "auto"
     """torch device for the network: auto (cuda if available, else cpu), cpu, cuda, cuda:1, ..."""
     torch_threads: int = 1
@@ -219,6 +225,8 @@ def make_env(args: Args, num_envs: int) -> envs.TabletopVectorEnv:
         kwargs["max_steps"] = args.max_steps
     if args.env_filter is not None:
         kwargs["filter"] = args.env_filter
+    if args.belief_boundary != "stay":
+        kwargs["belief_boundary"] = args.belief_boundary
     return envs.make_vec(TASK_IDS[args.task], num_envs, **kwargs)
 
 

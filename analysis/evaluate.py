@@ -6,8 +6,9 @@
 Without ``--checkpoint`` the shipped policy ``<agent>-<task>`` (``agents/pretrained/``) is used;
 ``--checkpoint`` takes an exported policy directory (``runs/<run>/policy``), its ``config.json``, or a
 training ``checkpoint.pt`` (read with ``torch.load(weights_only=True)``). ``random-belief`` needs no
-weights: uniform random actions, the belief filter deciding success. ``scripted`` (drawer only) is the
-reference that reads the true handle position and goes straight to it (``agents/scripted_drawer.py``);
+weights: uniform random actions, the belief filter deciding success. ``scripted`` (drawer and
+localisation) reads the truth and plays its task's plan (``agents/scripted.py``): straight to the true
+handle position, or across the objects from the true start pixel;
 ``greedy-belief`` (navigation only) heads from the belief's argmax straight for the goal
 (``agents/greedy_belief.py``).
 
@@ -51,7 +52,7 @@ import numpy as np
 
 from agents.greedy_belief import GreedyBeliefPolicy
 from agents.random_belief import RandomBeliefPolicy
-from agents.scripted_drawer import ScriptedDrawerPolicy
+from agents.scripted import ScriptedPolicy
 from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import ArgumentError, require, run
 
@@ -66,7 +67,8 @@ TASK_IDS = {
 }
 AGENTS = get_args(Agent)
 WEIGHTLESS = ("random-belief", "greedy-belief", "scripted")  # agents evaluated without a trained policy
-ONLY_TASK = {"greedy-belief": "navigation", "scripted": "drawer"}  # hand-written references of one task
+# the hand-written references and the tasks they exist for
+ONLY_TASKS = {"greedy-belief": ("navigation",), "scripted": ("drawer", "localization")}
 NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
 
 
@@ -174,8 +176,11 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
     Returns:
         ``{"episodes", "seed", "success_rate", "mean_reward", "reward_se", "mean_length", "length_se",
-        "steps_per_s", "action_frequency", **meta}``; ``mean_reward`` is x 100; ``action_frequency[a]``
-        is the share of the episodes' actions that were action ``a`` (a collapsed policy shows here). On
+        "steps_per_s", "action_frequency", "end_frequency", **meta}``; ``mean_reward`` is x 100;
+        ``action_frequency[a]`` is the share of the episodes' actions that were action ``a`` (a collapsed
+        policy shows here); ``end_frequency`` the shares of episodes that ended in ``"success"``, in
+        ``"failure"`` (terminated without success: on the tabletop the hand left the image, on the drawer
+        also a GRASP that did not open it) and in ``"truncation"`` (the horizon, or a MuJoCo instability). On
         the drawer (its info has ``handle_kind``) also ``"success_by_handle": {kind: {"episodes",
         "success_rate"}}``.
     """
@@ -191,7 +196,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             f"policy: expected an object with reset(num_envs) and act(obs), got {type(policy).__name__}"
         )
     with_start = _accepts_episode_start(policy)
-    rewards, lengths, successes, handles = [], [], [], []
+    rewards, lengths, successes, handles, ends = [], [], [], [], []
     action_counts = np.zeros(int(getattr(env, "single_action_space", env.action_space).n), np.int64)
     bar = tqdm(total=int(episodes), unit="ep", desc="evaluate", disable=not progress, dynamic_ncols=True)
     t0, steps = time.perf_counter(), 0
@@ -223,6 +228,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
                     rewards.append(float(ep_ret[i]))
                     lengths.append(int(ep_len[i]))
                     successes.append(bool(info["is_success"][i]))
+                    ends.append(end_of(successes[-1], bool(term[i])))
                     if "handle_kind" in info:
                         handles.append(str(info["handle_kind"][i]))
                     count[i] += 1
@@ -250,6 +256,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             rewards.append(total)
             lengths.append(length)
             successes.append(bool(info["is_success"]))
+            ends.append(end_of(successes[-1], bool(term)))
             if "handle_kind" in info:
                 handles.append(str(info["handle_kind"]))
             bar.update(1)
@@ -257,6 +264,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
     out = {"seed": int(seed), **meta}
     out.update(_summary(rewards, lengths, successes, steps, time.perf_counter() - t0))
     out["action_frequency"] = (action_counts / max(action_counts.sum(), 1)).tolist()
+    out["end_frequency"] = {end: ends.count(end) / len(ends) for end in EPISODE_ENDS}
     if handles:
         kinds, ok = np.asarray(handles), np.asarray(successes)
         out["success_by_handle"] = {
@@ -264,6 +272,14 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             for k in sorted(set(handles))
         }
     return out
+
+
+EPISODE_ENDS = ("success", "failure", "truncation")
+
+
+def end_of(success: bool, terminated: bool) -> str:
+    """How an episode ended (:data:`EPISODE_ENDS`): a success, a termination without one, a truncation."""
+    return "success" if success else ("failure" if terminated else "truncation")
 
 
 def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
@@ -277,7 +293,7 @@ def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
 class Args:
     agent: Agent
     """which agent: a trained PPO variant, random-belief (no weights), greedy-belief (navigation only: from
-    the belief's argmax straight for the goal), or scripted (drawer only: knows the true displacement)"""
+    the belief's argmax straight for the goal), or scripted (drawer, localisation: reads the truth)"""
     task: Task
     """which task (the drawer has five actions)"""
     episodes: int
@@ -321,9 +337,10 @@ def check_args(a: Args) -> None:
         "--scene: the drawer task has no scene presets (leave --scene at its default)",
     )
     require(a.agent not in WEIGHTLESS or a.checkpoint is None, f"--checkpoint: {a.agent} has no weights")
-    only = ONLY_TASK.get(a.agent, a.task)
+    only = ONLY_TASKS.get(a.agent, (a.task,))
     require(
-        a.task == only, f"--agent {a.agent}: this reference exists for the {only} task only, not {a.task}"
+        a.task in only,
+        f"--agent {a.agent}: this reference exists for the {' and '.join(only)} task only, not {a.task}",
     )
 
 
@@ -356,9 +373,13 @@ def run_evaluation(a: Args) -> dict:
     kwargs = {"transition_noise": a.transition_noise, "observation_noise": a.observation_noise}
     if a.task != "drawer":
         kwargs["scene"] = a.scene
+    # a policy trained with the belief's "exit" boundary rule is evaluated under the rule it learned on
+    boundary = (getattr(policy, "config", None) or {}).get("args", {}).get("belief_boundary", "stay")
+    if boundary != "stay":
+        kwargs["belief_boundary"] = boundary
     env = envs.make_vec(TASK_IDS[a.task], a.num_envs, **kwargs)
     if policy is None:
-        policy = ScriptedDrawerPolicy(env)
+        policy = ScriptedPolicy(env)
     meta = {
         "agent": a.agent,
         "task": a.task,
@@ -385,8 +406,11 @@ def run_evaluation(a: Args) -> dict:
         "length_se",
         "steps_per_s",
         "action_frequency",
+        "end_frequency",
     )
     out = {k: res[k] for k in keys}
+    if boundary != "stay":
+        out["belief_boundary"] = boundary
     if "success_by_handle" in res:
         out["success_by_handle"] = res["success_by_handle"]
     if a.json is not None:

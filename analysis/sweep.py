@@ -9,8 +9,8 @@ Jobs. One *train* job per (agent, task, seed) runs the agent's file (``agents/<a
 uncluttered scenes (the paper's protocol) into ``train/<agent>/<task>/s<seed>/``; one *eval* job per
 (agent, task, seed, scene, noise level) runs ``analysis.evaluate`` on that run's exported policy (or,
 with ``--source shipped``, on the shipped policy) into an evaluation JSON. ``random-belief``,
-``greedy-belief`` (navigation) and ``scripted`` (the drawer's reference that reads the true
-displacement) have no weights, so they have no train job and one eval job per cell. Every eval job
+``greedy-belief`` (navigation) and ``scripted`` (drawer and localisation: the references that read
+the truth) have no weights, so they have no train job and one eval job per cell. Every eval job
 uses the same evaluation seed (``--eval-seed``, default above every 31-bit training-episode seed, so
 never a training seed).
 Policies are trained noise-free; the noise levels of ``--transition-noise`` / ``--observation-noise``
@@ -56,7 +56,7 @@ from typing import Annotated, Literal, get_args
 
 import tyro
 
-from analysis.evaluate import AGENTS, ONLY_TASK, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
+from analysis.evaluate import AGENTS, ONLY_TASKS, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
 from tactile_bayes.cli import ArgumentError, UserError, require, run
 
 PROG = "python -m analysis.sweep"
@@ -174,7 +174,7 @@ def build_jobs(
     trains, evals = [], []
     for agent in agents:
         for task in tasks:
-            if ONLY_TASK.get(agent, task) != task:
+            if task not in ONLY_TASKS.get(agent, (task,)):
                 continue  # a hand-written reference of another task
             if agent in WEIGHTLESS:
                 policy_seeds = [None]
@@ -450,7 +450,8 @@ def run_ray(jobs: list[Job], results: Path, budget: Budget, address: str | None 
 class Args:
     agents: tuple[Agent, ...]
     """agents to train (except random-belief, greedy-belief and scripted, which have no weights) and
-    evaluate; greedy-belief runs on navigation only, scripted (knows the displacement) on the drawer only"""
+    evaluate; greedy-belief runs on navigation only, scripted (reads the truth) on the drawer and on
+    localisation"""
     tasks: tuple[Task, ...]
     """tasks to train and evaluate on"""
     seeds: tuple[int, ...] = (1,)

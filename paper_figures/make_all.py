@@ -53,6 +53,7 @@ AGENT_LABELS = {
     "random-belief": "Random-Belief",
 }
 DRAWER_LABELS = {**AGENT_LABELS, "scripted": "Scripted (knows the displacement)"}
+LOCALIZATION_LABELS = {**AGENT_LABELS, "scripted": "Scripted (knows its position, touches on purpose)"}
 NAVIGATION_LABELS = {**AGENT_LABELS, "greedy-belief": "Greedy-Belief (hand-written, no learning)"}
 COLORS = {"ppo-belief": "C0", "ppo-predict": "C1", "ppo-gru": "C2", "random-belief": "0.5"}
 SCENES = sweep.SCENES
@@ -113,7 +114,7 @@ PLAN = [
      "--episodes", "2000"],
     ["--agents", "ppo-belief", "ppo-predict", "ppo-gru", "--tasks", "drawer", "--seeds", "1", "2", "3",
      *DRAWER_BUDGET, "--episodes", "10000"],
-    ["--agents", "scripted", "--tasks", "drawer", "--episodes", "2000"],
+    ["--agents", "scripted", "--tasks", "localization", "drawer", "--scenes", *SCENES, "--episodes", "2000"],
 ]  # fmt: skip
 
 
@@ -202,7 +203,13 @@ def reward_table(evals, task: str, title: str, labels=AGENT_LABELS) -> str:
 
 
 def table1(evals) -> str:
-    return reward_table(evals, "localization", "Table I: active localisation")
+    return reward_table(evals, "localization", "Table I: active localisation", LOCALIZATION_LABELS) + (
+        "\nScripted is a reference, not one of the paper's agents: it reads its true start pixel and the "
+        "scene, and plays a plan that sweeps the fingertips across the objects, east-west then north-south "
+        "(`agents/scripted.py`). Success is still the belief filter's, so the row is how well the filter "
+        "localises once the hand touches on purpose; an agent must first find the objects without knowing "
+        "where it is.\n"
+    )
 
 
 def table2(evals) -> str:
@@ -282,8 +289,9 @@ def table_drawer(evals) -> str:
 
 def orderings(evals) -> list[str]:
     """The paper's claims Belief > Predict, > GRU, > Random, checked cell by cell at 2 standard errors, on
-    the three tabletop scenes of localisation and navigation and on the drawer; for the drawer also the gap
-    to the scripted reference that knows the displacement (an upper bound, not a claim of the paper)."""
+    the three tabletop scenes of localisation and navigation and on the drawer; then the gaps to the
+    scripted references that read the truth, on localisation and the drawer (upper references, not claims
+    of the paper)."""
     lines = []
     cells = [(task, scene) for task in ("localization", "navigation") for scene in SCENES]
     for task, scene in [*cells, ("drawer", "uncluttered")]:
@@ -298,11 +306,14 @@ def orderings(evals) -> list[str]:
                 f"- {where}: PPO-Belief − {AGENT_LABELS[other]} = {d:+.2f} ± {se:.2f}: "
                 f"the ordering {verdict} at 2 s.e."
             )
-    gap = belief_gap(evals, "scripted", "drawer")
-    if gap is not None:
-        lines.append(
-            f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = {gap[0]:+.2f} ± {gap[1]:.2f}"
-        )
+    references = [("localization", s, "knows its position") for s in SCENES]
+    for task, scene, knows in [*references, ("drawer", "uncluttered", "knows the displacement")]:
+        gap = belief_gap(evals, "scripted", task, scene)
+        if gap is not None:
+            where = "drawer" if task == "drawer" else f"{task}, {scene}"
+            lines.append(
+                f"- {where}: PPO-Belief − the scripted reference ({knows}) = {gap[0]:+.2f} ± {gap[1]:.2f}"
+            )
     return lines
 
 

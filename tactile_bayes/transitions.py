@@ -25,9 +25,11 @@ from .base import exp_flush
 from .checks import check_action, check_shape
 from .registry import register_model
 
+BOUNDARIES = ("stay", "exit")
+
 
 class KernelTransition(nn.Module):
-    """Base class: a per-action ``k x k`` displacement kernel with the stay-on-the-grid boundary rule.
+    """Base class: a per-action ``k x k`` displacement kernel with a boundary rule (:attr:`boundary`).
 
     Subclasses implement :meth:`log_kernel`. ``kernel[a, i, j]`` is the probability of the displacement
     ``(i - k // 2, j - k // 2)`` (rows, cols) under action ``a``.
@@ -43,6 +45,27 @@ class KernelTransition(nn.Module):
         self.kernel_size = int(kernel_size)
         self._off_grid_cache: dict[tuple, torch.Tensor] = {}
         self._plan_cache: dict[tuple, tuple] = {}
+        self._boundary = "stay"
+
+    @property
+    def boundary(self) -> str:
+        """What a displacement that would leave the grid does.
+
+        ``"stay"`` (the default): the state stays where it was, as for a hand blocked at the edge of its
+        workspace: ``p(s | s, a) = w_a[0, 0] + sum_{o : s + o off grid} w_a[o]``. ``"exit"``: the state
+        leaves the grid and its probability is lost, ``p(s | s, a) = w_a[0, 0]``, so that the belief,
+        once normalised, is conditioned on the state still being on the grid: right for an environment
+        whose episode ends when the hand leaves the image, and what a convolution with zero padding (the
+        paper's ``f_T``) computes. A runtime setting of the model, not a learned parameter: it is not
+        part of :attr:`config`.
+        """
+        return self._boundary
+
+    @boundary.setter
+    def boundary(self, value: str) -> None:
+        if value not in BOUNDARIES:
+            raise ValueError(f"boundary: expected one of {BOUNDARIES}, got {value!r}")
+        self._boundary = value
 
     def log_kernel(self) -> torch.Tensor:
         """``(A, k, k)`` log-probabilities of each displacement, each action's summing to 1."""
@@ -69,10 +92,11 @@ class KernelTransition(nn.Module):
     def log_stay(self, h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
         """``(A, H, W)``: log of the probability of ending where one started, per action and cell,
 
-            log( w_a[0, 0] + sum_{o : s + o off grid} w_a[o] ),
+            log( w_a[0, 0] + sum_{o : s + o off grid} w_a[o] )     (boundary "stay")
+            log( w_a[0, 0] )                                       (boundary "exit"),
 
-        the zero displacement plus every move that would leave the grid. It is the weight of the centre
-        tap of the prediction, which the boundary rule makes cell-dependent.
+        the zero displacement plus, under "stay", every move that would leave the grid. It is the weight
+        of the centre tap of the prediction, which the "stay" rule makes cell-dependent.
         """
         log_k = self.log_kernel().to(dtype)
         if device is not None:
@@ -80,7 +104,8 @@ class KernelTransition(nn.Module):
         k, r = self.kernel_size, self.kernel_size // 2
         mask = self._off_grid(h, w, log_k.device, dtype)
         kern = log_k.flatten(1).exp()
-        stay = kern[:, r * k + r, None] + kern @ mask  # (A, H*W)
+        stay = kern[:, r * k + r, None] + (kern @ mask if self._boundary == "stay" else 0.0)  # (A, H*W)
+        stay = stay.expand(-1, h * w)
         # clamp before the log so cells with nothing to keep (stay = 0) give -inf without a NaN gradient
         out = torch.where(stay > 0, stay.clamp_min(1e-38).log(), torch.full_like(stay, -math.inf))
         return out.reshape(-1, h, w)
@@ -113,8 +138,9 @@ class KernelTransition(nn.Module):
         moved = flat.gather(1, src)
         if entry is not None:
             moved.scatter_(1, entry, -math.inf)
-        if edge is not None:
-            # a move that would leave the grid keeps the state: log(p(arrived) + p(stayed)) there
+        if edge is not None and self._boundary == "stay":
+            # a move that would leave the grid keeps the state: log(p(arrived) + p(stayed)) there (under
+            # "exit" what leaves is gone, and the edge cells hold only what arrived)
             moved.scatter_(1, edge, torch.logaddexp(moved.gather(1, edge), flat.gather(1, edge)))
         return moved.view(b, h, w)
 
@@ -294,7 +320,8 @@ class ShiftTransition(KernelTransition):
     """The exact motion model of one commanded pixel move.
 
     p(s + d_a | s, a) = 1 - noise,   p(s + d_b | s, a) = noise / 3 for each of the three other moves b,
-    and a move that would leave the grid leaves the state at ``s``. ``d_a`` is ``MOVE_DELTAS[a]``.
+    and, under the default :attr:`boundary` "stay", a move that would leave the grid leaves the state at
+    ``s``. ``d_a`` is ``MOVE_DELTAS[a]``.
     """
 
     def __init__(self, noise: float = 0.0):
@@ -314,7 +341,7 @@ class ShiftTransition(KernelTransition):
 
     def log_stay(self, h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
         # the kernel is a constant: compute the boundary map once per grid
-        key = ("stay", h, w, str(device), dtype)
+        key = ("stay", self.boundary, h, w, str(device), dtype)
         if key not in self._off_grid_cache:
             self._off_grid_cache[key] = super().log_stay(h, w, device, dtype)
         return self._off_grid_cache[key]

@@ -360,3 +360,34 @@ def test_degenerate_filter_update_truncates_with_filter_error():
     assert np.isfinite(obs["belief"]).all() and obs["belief"].sum() == pytest.approx(1.0, abs=1e-4)
     env.reset(seed=1)  # a reset restarts the filter
     assert env.unwrapped.filter.belief.shape == (1, 64, 64)
+
+
+def test_the_exit_belief_boundary_conditions_the_belief_on_the_hand_being_on_the_image():
+    # uniform tactile model: only the motion shapes the belief. Two NORTH actions (10 pixel moves) from a
+    # uniform prior: "exit" leaves the bottom 10 rows empty and the rest uniform; the default "stay" piles
+    # the 11 rows' probability of the top edge onto row 0
+    rows = {}
+    for boundary in ("exit", None):
+        env = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", belief_boundary=boundary)
+        obs, info = env.reset(seed=11)
+        start_rows = info["pixel"][:, 0]
+        for _ in range(2):
+            obs, _, term, _, _ = env.step(np.full(2, NORTH))
+        env.close()
+        live = ~term & (start_rows >= 10)
+        rows[boundary] = obs["belief"][live].sum(axis=2)  # (n, H) probability per row
+        np.testing.assert_allclose(obs["belief"].sum(axis=(1, 2)), 1.0, atol=1e-5)
+    assert len(rows["exit"]) > 0
+    np.testing.assert_allclose(rows["exit"][:, 54:], 0.0)
+    np.testing.assert_allclose(rows["exit"][:, :54], 1 / 54, rtol=1e-4)
+    np.testing.assert_allclose(rows[None][:, 0], 11 / 64, rtol=1e-4)
+
+
+def test_a_belief_boundary_the_filter_cannot_take_is_refused():
+    with pytest.raises(ValueError, match="belief_boundary: expected None or one of"):
+        envs.make_vec("TactileLocalization-v0", 1, filter="uniform", belief_boundary="wrap")
+    from tactile_bayes import ParticleFilter, UniformObservation
+
+    particle = ParticleFilter(UniformObservation())
+    with pytest.raises(ValueError, match="has no KernelTransition"):
+        envs.make_vec("TactileLocalization-v0", 1, filter=particle, belief_boundary="exit")

@@ -13,7 +13,7 @@ import envs
 from agents import ppo_belief as pb
 from agents import ppo_gru, pretrained
 from agents.greedy_belief import GreedyBeliefPolicy
-from agents.scripted_drawer import ScriptedDrawerPolicy
+from agents.scripted import ScriptedPolicy
 from analysis import evaluate as ev
 from analysis import sweep
 from envs import drawer_sim as ds
@@ -22,12 +22,13 @@ from tactile_bayes.actions import MOVE_DELTAS
 KEYS = [
     "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
     "mean_reward", "reward_se", "mean_length", "length_se", "steps_per_s", "action_frequency",
+    "end_frequency",
 ]  # fmt: skip
 
 
-def _export_belief(tmp_path, task="localization", agent="ppo-belief", seed=0):
+def _export_belief(tmp_path, task="localization", agent="ppo-belief", seed=0, **arg_values):
     torch.manual_seed(seed)
-    args = pb.Args(task=task)
+    args = pb.Args(task=task, **arg_values)
     config = pb.config_from_args(pb.asdict(args), agent)
     model = pb.build_agent(config)
     return model, config, pb.export_policy(model, config, tmp_path / f"{agent}-{task}")
@@ -147,6 +148,31 @@ def test_action_frequency_counts_the_episodes_actions_and_not_the_autoreset_step
     assert res["action_frequency"][3] == 0.0
 
 
+class _ConstantPolicy:
+    def __init__(self, action):
+        self.action = action
+
+    def reset(self, num_envs=1, seed=None):
+        self.n = num_envs
+
+    def act(self, obs):
+        return np.full(np.asarray(obs["depth"]).shape[:-2], self.action, np.int64)
+
+
+def test_end_frequency_tells_leaving_the_image_from_the_horizon():
+    # uniform filter: never a success. Walking north leaves the image within 64 / 5 actions, before the
+    # 20-action horizon, so every episode is a failure; the scripted localisation plan never leaves the
+    # image, so every one of its episodes is a truncation
+    env = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", max_steps=20)
+    north = ev.evaluate(_ConstantPolicy(0), env, episodes=4, seed=3, progress=False)
+    assert north["end_frequency"] == {"success": 0.0, "failure": 1.0, "truncation": 0.0}
+    assert north["mean_length"] <= 13
+    planned = ev.evaluate(ScriptedPolicy(env), env, episodes=4, seed=3, progress=False)
+    env.close()
+    assert planned["end_frequency"] == {"success": 0.0, "failure": 0.0, "truncation": 1.0}
+    assert planned["mean_length"] == 20
+
+
 def test_drawer_evaluation_breaks_success_down_by_handle_type():
     env = envs.make_vec("DrawerOpening-v0", 2, max_steps=3)
     res = ev.evaluate(ev.RandomBeliefPolicy(5, seed=2), env, episodes=12, seed=9, progress=False)
@@ -162,24 +188,46 @@ def test_scripted_drawer_reference_opens_most_drawers_and_random_does_not():
     # the reference reads the truth, so it must open nearly every drawer; a broken plan (wrong lattice
     # point, plan read before the autoreset, a missing GRASP) drops it towards Random-Belief's ~6 %
     env = envs.make_vec("DrawerOpening-v0", 4)
-    scripted = ev.evaluate(ScriptedDrawerPolicy(env), env, episodes=24, seed=31, progress=False)
+    scripted = ev.evaluate(ScriptedPolicy(env), env, episodes=24, seed=31, progress=False)
     rand = ev.evaluate(ev.RandomBeliefPolicy(5, seed=1), env, episodes=24, seed=31, progress=False)
     env.close()
     assert scripted["success_rate"] >= 0.8 > rand["success_rate"] + 0.4
     assert scripted["episodes"] == 24 and set(scripted["success_by_handle"]) <= set(ds.HANDLE_KINDS)
     single = gym.make("DrawerOpening-v0")
-    one = ev.evaluate(ScriptedDrawerPolicy(single), single, episodes=4, seed=31, progress=False)
+    one = ev.evaluate(ScriptedPolicy(single), single, episodes=4, seed=31, progress=False)
     assert one["success_rate"] >= 0.75
 
 
-def test_scripted_reference_is_refused_off_the_drawer_and_without_a_drawer_env(capsys):
+def test_scripted_localisation_reference_touches_its_way_to_a_localised_belief():
+    # the plan reads the truth and crosses objects on purpose, so the filter must localise nearly every
+    # episode; a plan that leaves the image, misses the objects or is read before the autoreset falls
+    # towards Random-Belief's ~25 %
+    env = envs.make_vec("TactileLocalization-v0", 4)
+    scripted = ev.evaluate(ScriptedPolicy(env), env, episodes=16, seed=31, progress=False)
+    rand = ev.evaluate(ev.RandomBeliefPolicy(4, seed=1), env, episodes=16, seed=31, progress=False)
+    env.close()
+    assert scripted["success_rate"] >= 0.8 > rand["success_rate"] + 0.3
+    single = gym.make("TactileLocalization-v0")
+    one = ev.evaluate(ScriptedPolicy(single), single, episodes=2, seed=31, progress=False)
+    assert one["episodes"] == 2 and one["success_rate"] >= 0.5
+
+
+def test_scripted_reference_is_refused_where_no_task_plan_exists(capsys):
     with pytest.raises(SystemExit):
-        ev.main("--agent scripted --task localization --episodes 2 --seed 0 --no-progress".split())
-    assert "drawer task only" in capsys.readouterr().err
-    with pytest.raises(TypeError, match="DrawerOpening-v0"):
-        ScriptedDrawerPolicy(object())
+        ev.main("--agent scripted --task navigation --episodes 2 --seed 0 --no-progress".split())
+    assert "drawer and localization task only" in capsys.readouterr().err
+    with pytest.raises(TypeError, match="DrawerOpening-v0 or TactileLocalization-v0"):
+        ScriptedPolicy(object())
+    nav = envs.make_vec("TactileNavigation-v0", 1)
+    with pytest.raises(TypeError, match="'navigation' task"):
+        ScriptedPolicy(nav)
+    nav.reset(seed=0)
+    with pytest.raises(NotImplementedError, match="no scripted reference"):
+        nav.oracle_actions(0)
+    nav.close()
     jobs = sweep.build_jobs(["scripted", "greedy-belief"], ["localization", "navigation", "drawer"], [1])
     assert [j.name for j in jobs] == [
+        "eval-scripted-localization-scripted-uncluttered-tn0-on0",
         "eval-scripted-drawer-scripted-uncluttered-tn0-on0",
         "eval-greedy-belief-navigation-greedy-uncluttered-tn0-on0",
     ]
@@ -251,3 +299,14 @@ def test_every_shipped_policy_loads_and_acts_on_its_task(name):
     policy.reset(2)
     actions = policy.act(obs)
     assert actions.shape == (2,) and ((actions >= 0) & (actions < policy.config["num_actions"])).all()
+
+
+def test_a_policy_trained_under_the_exit_boundary_is_evaluated_under_it(tmp_path):
+    _, _, path = _export_belief(tmp_path, belief_boundary="exit")
+    train_env = pb.make_env(pb.Args(belief_boundary="exit"), 1)
+    assert train_env.unwrapped.filter.transition.boundary == "exit"
+    train_env.close()
+    out = tmp_path / "res.json"
+    ev.main(f"--agent ppo-belief --task localization --checkpoint {path} --episodes 2 --seed 9 --num-envs 1 "
+            f"--no-progress --json {out}".split())  # fmt: skip
+    assert json.loads(out.read_text())["belief_boundary"] == "exit"

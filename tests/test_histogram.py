@@ -16,8 +16,9 @@ from tactile_bayes.actions import MOVE_DELTAS
 from tactile_bayes.observation import GivenLikelihood
 
 
-def dense_transition(h: int, w: int, action: int, noise: float) -> np.ndarray:
-    """T[s', s] = p(s' | s, a) built cell by cell from the model's definition, float64."""
+def dense_transition(h: int, w: int, action: int, noise: float, boundary: str = "stay") -> np.ndarray:
+    """T[s', s] = p(s' | s, a) built cell by cell from the model's definition, float64; under the "exit"
+    boundary a move off the grid takes its probability with it (the columns no longer sum to 1)."""
     t = np.zeros((h * w, h * w))
     for r in range(h):
         for c in range(w):
@@ -25,17 +26,19 @@ def dense_transition(h: int, w: int, action: int, noise: float) -> np.ndarray:
                 p = 1 - noise if b == action else noise / 3
                 rr, cc = r + dr, c + dc
                 if not (0 <= rr < h and 0 <= cc < w):
+                    if boundary == "exit":
+                        continue
                     rr, cc = r, c
                 t[rr * w + cc, r * w + c] += p
     return t
 
 
-def brute_force(prior, logliks, actions, noise):
+def brute_force(prior, logliks, actions, noise, boundary="stay"):
     h, w = prior.shape
     bel = prior.reshape(-1).astype(np.float64)
     out = []
     for ll, a in zip(logliks, actions, strict=True):
-        bel = dense_transition(h, w, a, noise) @ bel
+        bel = dense_transition(h, w, a, noise, boundary) @ bel
         bel = bel * np.exp(ll.reshape(-1).astype(np.float64))
         bel /= bel.sum()
         out.append(bel.reshape(h, w))
@@ -66,6 +69,48 @@ def test_matches_dense_bayes_filter(shape, noise):
         ref = brute_force(prior[i], logliks[:, i], actions[:, i], noise)
         for t in range(steps):
             np.testing.assert_allclose(got[t][i], ref[t], atol=1e-5)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.1])
+def test_exit_boundary_matches_a_dense_filter_that_drops_what_leaves_the_grid(noise):
+    # noise 0 runs the single-tap fast path, noise > 0 the general one; step_moves is the envs' path
+    rng = np.random.default_rng(3)
+    b, h, w, steps = 3, 5, 6, 10
+    prior = rng.random((b, h, w)) + 0.05
+    prior /= prior.sum(axis=(1, 2), keepdims=True)
+    logliks = rng.normal(0, 1, (steps, b, h, w))
+    actions = rng.integers(0, 4, (steps, b))
+    transition = ShiftTransition(noise)
+    transition.boundary = "exit"
+    f = HistogramFilter(transition, GivenLikelihood())
+    f.reset(torch.zeros(b, h, w), prior=torch.tensor(prior, dtype=torch.float32))
+    moves = HistogramFilter(transition, GivenLikelihood())
+    moves.reset(torch.zeros(b, h, w), prior=torch.tensor(prior, dtype=torch.float32))
+    for t in range(steps):
+        f.step(torch.tensor(logliks[t], dtype=torch.float32), torch.tensor(actions[t]))
+    moves.step_moves(torch.tensor(logliks.transpose(1, 0, 2, 3), dtype=torch.float32), torch.tensor(actions.T))
+    for i in range(b):
+        ref = brute_force(prior[i], logliks[:, i], actions[:, i], noise, "exit")[-1]
+        np.testing.assert_allclose(f.belief[i].numpy(), ref, atol=1e-5)
+        np.testing.assert_allclose(moves.belief[i].numpy(), ref, atol=1e-5)
+        assert not np.allclose(ref, brute_force(prior[i], logliks[:, i], actions[:, i], noise)[-1], atol=1e-3)
+
+
+def test_exit_boundary_empties_the_edge_the_hand_walked_towards_and_detects_a_belief_that_left():
+    transition = ShiftTransition(0.0)
+    transition.boundary = "exit"
+    f = HistogramFilter(transition, GivenLikelihood(), on_degenerate="raise")
+    f.reset(torch.zeros(1, 4, 4))
+    f.predict(torch.tensor([0]))  # NORTH from uniform: the bottom row had no one to come from
+    np.testing.assert_allclose(f.belief[0, 3].numpy(), 0.0)
+    np.testing.assert_allclose(f.belief[0, :3].numpy(), 1 / 12, atol=1e-6)
+    prior = torch.zeros(1, 4, 4)
+    prior[0, 0, 2] = 1.0
+    f.reset(torch.zeros(1, 4, 4), prior=prior)
+    with pytest.raises(DegenerateLikelihoodError):
+        f.step(torch.zeros(1, 4, 4), torch.tensor([0]))  # all of it left through the top
+    with pytest.raises(ValueError, match="boundary: expected one of"):
+        transition.boundary = "wrap"
 
 
 def test_predict_alone_matches_dense_matrix_and_conserves_mass():

@@ -73,18 +73,25 @@ def test_orderings_are_checked_at_two_standard_errors_on_every_task(tmp_path):
     write_eval(results, "ppo-belief", "drawer", "s1", mean_reward=80.0, reward_se=1.0)
     write_eval(results, "random-belief", "drawer", "random", mean_reward=6.0, reward_se=0.5)
     write_eval(results, "scripted", "drawer", "scripted", mean_reward=96.0, reward_se=0.4)
+    write_eval(results, "scripted", "localization", "scripted", mean_reward=99.0, reward_se=0.25)
     lines = mk.orderings(mk.load_evals(results))
     se = math.hypot(0.5, 0.5)
     assert lines[0] == (
         f"- localization, uncluttered: PPO-Belief − PPO-GRU = -2.00 ± {se:.2f}: the ordering reversed at 2 s.e."
     )
     assert lines[1].startswith("- drawer: PPO-Belief − Random-Belief = +74.00") and "holds" in lines[1]
-    gap_se = math.hypot(1.0, 0.4)
+    loc_se, gap_se = math.hypot(0.5, 0.25), math.hypot(1.0, 0.4)
+    assert lines[2] == (
+        f"- localization, uncluttered: PPO-Belief − the scripted reference (knows its position) = "
+        f"-59.00 ± {loc_se:.2f}"
+    )
     assert (
-        lines[2]
+        lines[3]
         == f"- drawer: PPO-Belief − the scripted reference (knows the displacement) = -16.00 ± {gap_se:.2f}"
     )
-    assert len(lines) == 3  # no cell without both agents
+    assert len(lines) == 4  # no cell without both agents
+    scripted_row = table_row(mk.table1(mk.load_evals(results)), mk.LOCALIZATION_LABELS["scripted"])
+    assert scripted_row[1:3] == ["— (not tabulated)", "99.00 ± 0.25 (n=100)"]
 
 
 def test_iqm_is_rliables_interquartile_mean_of_each_seeds_evaluation():

@@ -67,6 +67,11 @@ class TaskEnv(CoreAccess, gym.Env):
         image_size: depth image and belief size (square).
         tau: samples per pixel move and finger (a move takes ``sim.substeps_per_move(tau)`` steps of 4 ms).
         max_steps: actions before truncation (the task's default: 32 on the tabletop, 16 for the drawer).
+        belief_boundary: the belief's rule for a pixel move off the image, on a filter whose transition
+            has one (``tactile_bayes.KernelTransition.boundary``): ``"stay"`` (the default, what the
+            shipped policies were trained with) keeps the probability on the edge; ``"exit"`` drops it,
+            so the belief is conditioned on the hand still being on the image, as it must be while the
+            episode runs (leaving ends it).
         render_mode: None or ``"rgb_array"``.
         record: keep the episode's per-move data for :meth:`episode_record`.
         **task arguments**: the task's own (tabletop: ``scene``; drawer: ``handles``, ``max_displacement``,
@@ -178,7 +183,7 @@ class TaskEnv(CoreAccess, gym.Env):
         return self._row_attr("prior").copy()
 
     def oracle_actions(self) -> list[int]:
-        """The task's scripted reference actions from the current state (the drawer's; uses the truth)."""
+        """The task's scripted reference actions from the current state (drawer, localisation; uses the truth)."""
         return self._core.task.oracle_actions(self._core.rows[0])
 
     def _row_attr(self, name: str):
@@ -202,4 +207,5 @@ def make_core(task: str, *, num_envs: int, nthread: int = 0, walk: bool = False,
 
 CORE_ARGS = (
     "filter", "transition_noise", "observation_noise", "depth_noise", "image_size", "tau", "max_steps", "record",
+    "belief_boundary",
 )  # fmt: skip

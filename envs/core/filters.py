@@ -31,8 +31,9 @@ from typing import Any
 
 import torch
 
-from tactile_bayes import Filter, HistogramFilter, ShiftTransition, UniformObservation
+from tactile_bayes import Filter, HistogramFilter, KernelTransition, ShiftTransition, UniformObservation
 from tactile_bayes.base import torch_threads
+from tactile_bayes.transitions import BOUNDARIES
 
 FilterFactory = Callable[..., Filter]
 # torch intra-op threads while the environments run their filter (None: leave torch's setting). A
@@ -166,6 +167,24 @@ def register_shipped_filters() -> None:
 
 
 register_shipped_filters()
+
+
+def set_belief_boundary(filt: Filter, boundary: str | None) -> None:
+    """Set ``filt``'s rule for a move off the image (an environment's ``belief_boundary``): None leaves
+    the filter as it is; ``"stay"`` or ``"exit"`` sets its transition's
+    :attr:`tactile_bayes.KernelTransition.boundary`, which only a filter with such a transition (the
+    histogram filters, learned or exact) has."""
+    if boundary is None:
+        return
+    if boundary not in BOUNDARIES:
+        raise ValueError(f"belief_boundary: expected None or one of {BOUNDARIES}, got {boundary!r}")
+    transition = getattr(filt, "transition", None)
+    if not isinstance(transition, KernelTransition):
+        raise ValueError(
+            f"belief_boundary={boundary!r}: the filter {type(filt).__name__} has no KernelTransition to "
+            "apply it to (a histogram filter has one; leave belief_boundary=None for other filters)"
+        )
+    transition.boundary = boundary
 
 
 @contextlib.contextmanager

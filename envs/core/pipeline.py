@@ -36,7 +36,15 @@ from tactile_bayes.checks import check_int, check_prob, check_sigma
 from ..depth_noise import check_depth_noise
 from ..sim import tabletop as sim
 from ..sim.render import render_frame
-from .filters import DEFAULT_PREFERENCE, filter_threads, masks_rows, reset_rows, resolve_filter, step_beliefs
+from .filters import (
+    DEFAULT_PREFERENCE,
+    filter_threads,
+    masks_rows,
+    reset_rows,
+    resolve_filter,
+    set_belief_boundary,
+    step_beliefs,
+)
 
 MOVES_PER_ACTION = 5
 # Readings saturate at +-TACTILE_LIMIT rad/s, like a real encoder's velocity estimate; the largest seen
@@ -188,6 +196,14 @@ class Task:
         (metres per pixel at the hand's plane)."""
         raise NotImplementedError
 
+    def oracle_actions(self, row: Row) -> list[int]:
+        """The task's scripted reference plan for ``row``'s episode from its current state (it reads the
+        truth); a task without one says so."""
+        raise NotImplementedError(
+            f"oracle_actions: the {self.name!r} task has no scripted reference (the drawer and localisation "
+            "tasks have one)"
+        )
+
     def env_info(self, core: Core) -> dict[str, Any]:
         """What a filter factory may need to know about the environment; a task adds its camera's depth
         mapping and ``finger_geometry`` to these."""
@@ -274,8 +290,8 @@ class Core:
         num_envs: rows ``B``.
         filter: a registered name, a ``tactile_bayes.Filter``, a factory ``callable(batch_size)``, or None
             for the task's default.
-        transition_noise, observation_noise, depth_noise, image_size, tau, max_steps, record: the
-            environments' arguments (see :class:`envs.core.env.TaskEnv`).
+        transition_noise, observation_noise, depth_noise, image_size, tau, max_steps, record,
+            belief_boundary: the environments' arguments (see :class:`envs.core.env.TaskEnv`).
         nthread: rollout threads (0: the calling thread).
     """
 
@@ -292,6 +308,7 @@ class Core:
         tau: int = 16,
         max_steps: int | None = None,
         record: bool = False,
+        belief_boundary: str | None = None,
         nthread: int = 0,
     ):
         self.task = task
@@ -321,6 +338,7 @@ class Core:
             env_info=self._env_info,
             preference=task.filter_preference,
         )
+        set_belief_boundary(self.filter, belief_boundary)
         self.filter_masks = masks_rows(self.filter)
         self.filter_device = filter_device(self.filter)
         self._filter_ready = False

@@ -182,7 +182,7 @@ class TaskVectorEnv(CoreAccess, VectorEnv):
         return self._core.episode_record(int(i))
 
     def oracle_actions(self, i: int) -> list[int]:
-        """The task's scripted reference actions for sub-environment ``i`` (the drawer's; uses the truth)."""
+        """The task's scripted reference actions for sub-environment ``i`` (drawer, localisation; uses the truth)."""
         return self._core.task.oracle_actions(self._core.rows[int(i)])
 
 
