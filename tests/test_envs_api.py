@@ -391,3 +391,12 @@ def test_a_belief_boundary_the_filter_cannot_take_is_refused():
     particle = ParticleFilter(UniformObservation())
     with pytest.raises(ValueError, match="has no KernelTransition"):
         envs.make_vec("TactileLocalization-v0", 1, filter=particle, belief_boundary="exit")
+
+
+def test_the_stay_rule_piles_the_belief_on_the_border_and_the_exit_rule_does_not():
+    from analysis.belief_boundary import border_share
+
+    stay, n_stay = border_share("stay", steps=30, seed=5, num_envs=4)
+    leave, n_exit = border_share("exit", steps=30, seed=5, num_envs=4)
+    assert n_stay > 50 and n_exit > 50
+    assert stay > 0.2 > 0.05 > leave
