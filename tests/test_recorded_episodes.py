@@ -1,9 +1,14 @@
-"""Same seeds and actions give the same episodes as before the ``envs`` redesign, bit for bit.
+"""Same seeds and actions give the same episodes as before the ``envs`` redesign.
 
 ``tests/data/recorded_episodes.npz`` was recorded by ``tests/data/record_episodes.py`` from the code
 before the redesign (issue 8); here the same script replays its seeds and actions on the current code
-and every array (observations, rewards, terminated, truncated, info fields, depth and belief digests
-and full beliefs) must be equal, dtype and all.
+and every array (observations, rewards, terminated, truncated, info fields, depth digests) must be
+equal, dtype and all. The beliefs are torch's float32 arithmetic, whose rounding depends on the CPU's
+instruction set (torch picks its kernels for the CPU at run time): the fixture was recorded on another
+machine, and on an AVX-512 one (2026-12-17) the same code gave beliefs that differ by up to 2.1e-7. So the beliefs
+stored in full (every ``FULL_EVERY``-th step) must agree to 1e-6, and their per-step digests are not
+compared; the estimates (the belief's argmax, in ``info``) still are, at every step. Same seed, same
+bits on one machine, shipped filter included: ``test_envs_api.py::test_same_seed_same_episode_bit_for_bit``.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 FIXTURE = DATA / "recorded_episodes.npz"
+BELIEF_DIGEST, BELIEF_FULL = "/belief#sha", "/belief#full"
 
 
 def _recorder():
@@ -59,6 +65,13 @@ def test_replay_matches_recording(recorded, kind, a, b):
     )
     for k in sorted(old):
         assert now[k].dtype == old[k].dtype, f"{k}: dtype {now[k].dtype}, recorded {old[k].dtype}"
+        if BELIEF_DIGEST in k and not k.endswith("@t"):
+            continue  # a digest of float32 bits: comparable only on the recording's instruction set
+        if BELIEF_FULL in k and not k.endswith("@t"):
+            np.testing.assert_allclose(
+                now[k], old[k], rtol=0, atol=1e-6, err_msg=f"{k}: differs from the recording"
+            )
+            continue
         assert np.array_equal(now[k], old[k]), f"{k}: differs from the recording"
 
 

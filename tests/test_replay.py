@@ -1,6 +1,7 @@
 """tactile_bayes.replay_walks: exact against a dense-matrix Bayes filter, and bit for bit against the
-replay loops it replaced (``tests/data/replay_reference.json``, written by
-``tests/data/record_replay_reference.py`` from the tree before the change)."""
+replay loops it replaced, run here, and to 1e-6 against those loops' metrics as the tree before the
+change gave them (``tests/data/replay_reference.json``, written by ``tests/data/record_replay_reference.py``
+on another machine, where torch's float32 kernels may round differently)."""
 
 from __future__ import annotations
 
@@ -122,9 +123,23 @@ def digest(t: torch.Tensor) -> str:
     return hashlib.sha256(str(a.dtype).encode() + str(a.shape).encode() + a.tobytes()).hexdigest()
 
 
+def close_to_reference(got: dict, ref: dict) -> bool:
+    """``got == ref`` with floats equal to 1e-6 relative: the reference was written on another machine,
+    where torch's float32 kernels (picked by the CPU's instruction set) round differently."""
+    return got.keys() == ref.keys() and all(
+        v == pytest.approx(ref[k], rel=1e-6, abs=1e-9) if isinstance(v, float) else v == ref[k]
+        for k, v in got.items()
+    )
+
+
 @pytest.mark.parametrize("k", [1, 5])
 @pytest.mark.parametrize("name", ["tabletop", "tabletop-unet"])
 def test_recorded_walk_log_beliefs_equal_the_old_loops(reference, name, k):
+    """Bit for bit against the loop the old scripts ran (``record_replay_reference.loop_digests``: one
+    ``step`` per move, or ``step_moves`` per action), both run here on this machine. The digests in the
+    JSON were recorded on another machine; after the first (the uniform prior) they are comparable only on
+    a CPU whose instruction set gives torch's float32 kernels the same rounding, so only their number and
+    the first are checked. Closeness to the old code across machines: ``test_fast_filter.py`` (1e-5)."""
     w = recorded.load_walk()
     with torch.inference_mode():
         out = tb.replay_walks(
@@ -136,7 +151,9 @@ def test_recorded_walk_log_beliefs_equal_the_old_loops(reference, name, k):
         )
     per_action = out.log_beliefs[:, out.moves % 5 == 0]
     got = [digest(per_action[:, j].contiguous()) for j in range(per_action.shape[1])]
-    assert got == reference["digests"][f"{name}/{'step' if k == 1 else 'step_moves'}"]
+    assert got == recorded.loop_digests(tb.load_pretrained(name), w, per_move=k == 1)
+    old = reference["digests"][f"{name}/{'step' if k == 1 else 'step_moves'}"]
+    assert len(got) == len(old) and got[0] == old[0]  # the uniform prior: no kernel rounding in it
 
 
 @pytest.mark.parametrize("batch", [1, 2])
@@ -148,7 +165,7 @@ def test_filter_eval_metrics_equal_the_old_loop(reference, name, batch):
     args = recorded.eval_args(batch)
     res = filter_eval.run_filter(name, filter_eval.build_filter(name, args, w), w, args)
     got = {k: v for k, v in res.items() if k not in recorded.TIMINGS}
-    assert got == reference["filter_eval"][f"{name}/batch{batch}"]
+    assert close_to_reference(got, reference["filter_eval"][f"{name}/batch{batch}"]), got
     assert (res["update_ms"] == 0.0) == (name == "uniform")
 
 
@@ -164,7 +181,7 @@ def test_calibration_table_equals_the_old_loop(reference, window):
             got = calibrate_filter.evaluate_likelihood_scale(
                 filt_, recorded.walks_view(w), np.arange(w["depth"].shape[0]), 1, window
             )
-            assert got == reference["calibrate"][f"{beta:g}/window{window}"]
+            assert close_to_reference(got, reference["calibrate"][f"{beta:g}/window{window}"]), got
 
 
 # -- bad input, named at the boundary -------------------------------------------------------------------
