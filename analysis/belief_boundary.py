@@ -25,7 +25,6 @@ import numpy as np
 from tactile_bayes.cli import command_line, require, run
 
 INSIDE = 5  # pixels from every edge: a hand this far in is not on the border
-RULES = ("stay", "exit")
 
 
 def border_share(boundary: str, steps: int, seed: int, num_envs: int = 8) -> tuple[float, int]:
@@ -71,9 +70,10 @@ def main_args(a: Args) -> dict:
     require(a.steps >= 1, f"--steps: expected an integer >= 1, got {a.steps}")
     import envs
     from analysis import evaluate as ev
+    from tactile_bayes.transitions import BOUNDARIES
 
     out: dict = {"command": command_line(), "seed": a.seed, "inside_px": INSIDE, "rules": {}}
-    for rule in RULES:
+    for rule in BOUNDARIES:  # the rules, in the order the transitions define them
         share, n = border_share(rule, a.steps, a.seed)
         env = envs.make_vec("TactileLocalization-v0", 8, belief_boundary=rule)
         policy = ev.RandomBeliefPolicy(4, seed=a.seed, task="localization")
