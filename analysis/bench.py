@@ -169,6 +169,55 @@ def vector_env_call(preset: str, nthread: int, filt=None):
     return (lambda: vec.step(rng.integers(0, 4, NUM_ENVS))), vec.close
 
 
+def shipped_breakdown(preset: str, nthread: int, steps: int) -> dict:
+    """Where the shipped filter's time goes in the vector env: ms per vector step spent in the image
+    encoding of restarted episodes (``encode_image``, inside ``reset_rows``) and in the five moves'
+    update (``step_moves``), and the episodes restarted per vector step, over ``steps`` random-action
+    steps. Timed by wrapping the filter's two methods (an untimed pass, separate from the ratios')."""
+    import numpy as np
+
+    import envs
+
+    vec = envs.make_vec("TactileLocalization-v0", NUM_ENVS, scene=preset, nthread=nthread)
+    try:
+        filt = vec.filter
+        model = filt.observation_model
+        spent = {"encode": 0.0, "moves": 0.0, "encodes": 0}
+
+        def timed(fn, key):
+            def wrapper(*a, **k):
+                t0 = time.perf_counter()
+                try:
+                    return fn(*a, **k)
+                finally:
+                    spent[key] += time.perf_counter() - t0
+                    if key == "encode":
+                        spent["encodes"] += int(a[0].shape[0])
+
+            return wrapper
+
+        vec.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(20):  # warm-up, untimed
+            vec.step(rng.integers(0, 4, NUM_ENVS))
+        model.encode_image = timed(model.encode_image, "encode")
+        filt.step_moves = timed(filt.step_moves, "moves")
+        ended, t0 = 0, time.perf_counter()
+        for _ in range(steps):
+            _, _, term, trunc, _ = vec.step(rng.integers(0, 4, NUM_ENVS))
+            ended += int((term | trunc).sum())
+        total = time.perf_counter() - t0
+    finally:
+        vec.close()
+    return {
+        "vector_step_ms": total / steps * 1e3,
+        "encode_ms_per_step": spent["encode"] / steps * 1e3,
+        "moves_ms_per_step": spent["moves"] / steps * 1e3,
+        "episodes_per_step": ended / steps,
+        "images_encoded_per_step": spent["encodes"] / steps,
+    }
+
+
 def environments(preset: str, nthread: int, seconds: float, repeats: int) -> dict:
     """Physics limit, single env and the vector env with the no-op and the shipped filter, interleaved."""
     phys, close_phys, k = physics_call(preset, nthread)
@@ -184,7 +233,9 @@ def environments(preset: str, nthread: int, seconds: float, repeats: int) -> dic
     finally:
         for close in (close_phys, close_single, close_noop, close_shipped):
             close()
+    breakdown = shipped_breakdown(preset, nthread, steps=max(60, int(40 * seconds)))
     return {
+        "shipped_breakdown": breakdown,
         "physics_steps_per_s": NUM_ENVS * k / t["physics"],
         "physics_agent_steps_per_s": NUM_ENVS / t["physics"],
         "single_env_steps_per_s": 1.0 / t["single"],
@@ -518,6 +569,7 @@ def _run(quick: bool, presets, nthread, seconds: float, repeats: int, log) -> di
         "vec_env_steps_per_s": {},
         "filter_step_ms": {},
         "filter_floor_ms": {},
+        "shipped_breakdown": {},
     }
     for preset in presets:
         env = environments(preset, nthread, seconds, repeats)
@@ -554,6 +606,15 @@ def ratios(r: dict) -> dict:
     out["filter_step_over_floor"] = {
         b: r["filter_step_ms"][b] / r["filter_floor_ms"][b] for b in r["filter_step_ms"]
     }
+    floor = r["filter_floor_ms"].get(str(NUM_ENVS))
+    if r.get("shipped_breakdown") and floor is not None:
+        # the most shipped / no-op can reach with this image encoder: the no-op step plus the encodings
+        # measured per step plus five moves at the fused floor
+        out["vec_filter_over_noop_ceiling"] = {
+            p: (NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3)
+            / (NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3 + bd["encode_ms_per_step"] + 5 * floor)
+            for p, bd in r["shipped_breakdown"].items()
+        }
     ls = r.get("learned_step_ms", {})
     if "factorized" in ls and "unet" in ls:
         out["learned_unet_over_factorized"] = ls["unet"] / ls["factorized"]
@@ -604,6 +665,7 @@ def markdown(
             f"{q['vec_filter_over_noop'][p]:.2f} | {q['vec_noop_over_physics'][p]:.2f} | "
             f"{q['vec_filter_over_physics'][p]:.2f} |"
         )
+    lines += _breakdown_lines(r)
     lines += [
         "",
         "## The filter step and its floor",
@@ -660,6 +722,34 @@ def markdown(
     if baseline is not None:
         lines += _baseline_table(r, baseline, baseline_path)
     return "\n".join(lines)
+
+
+def _breakdown_lines(r: dict) -> list[str]:
+    """The shipped filter's share of the vector env's step (runs from before this table have none)."""
+    bd, q = r.get("shipped_breakdown"), r["ratios"]
+    if not bd or "vec_filter_over_noop_ceiling" not in q:
+        return []
+    floor = r["filter_floor_ms"][str(NUM_ENVS)]
+    lines = [
+        "",
+        f"Where the shipped filter's time goes (`analysis.bench.shipped_breakdown`: {NUM_ENVS} envs, random "
+        "actions, the filter's `encode_image` and `step_moves` timed in place, in a pass of its own). "
+        "The ceiling is what shipped / no-op would be if the five moves ran at the fused floor "
+        f"({5 * floor:.2f} ms at B = {NUM_ENVS}) and only the image encoding of restarted episodes stayed.",
+        "",
+        "| preset | no-op step (ms) | shipped step (ms) | images encoded per step | encoding (ms per step) "
+        "| five moves (ms per step) | rest (ms per step) | ceiling of shipped / no-op |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for p, b in bd.items():
+        noop = NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3
+        rest = b["vector_step_ms"] - noop - b["encode_ms_per_step"] - b["moves_ms_per_step"]
+        lines.append(
+            f"| {p} | {noop:.2f} | {b['vector_step_ms']:.2f} | {b['images_encoded_per_step']:.2f} | "
+            f"{b['encode_ms_per_step']:.2f} | {b['moves_ms_per_step']:.2f} | {rest:.2f} | "
+            f"{q['vec_filter_over_noop_ceiling'][p]:.2f} |"
+        )
+    return lines
 
 
 def particle_markdown(pf: dict, command: str) -> list[str]:
