@@ -70,6 +70,10 @@ WEIGHTLESS = ("random-belief", "greedy-belief", "scripted")  # agents evaluated 
 # the hand-written references and the tasks they exist for
 ONLY_TASKS = {"greedy-belief": ("navigation",), "scripted": ("drawer", "localization")}
 NUM_ACTIONS = {"localization": 4, "navigation": 4, "drawer": 5}
+# An action touched something when its noise-free readings (info "peak_finger_speed") exceed this: in free
+# space they stay below 1e-12 rad/s, a finger climbing an object's face reaches 1-15 rad/s, and grazes
+# fall in between; 0.01 rad/s counts every contact whose readings stand out of the filter's noise floor.
+CONTACT_SPEED = 0.01
 
 
 def _policy_from_config(config: dict, state: dict, device, deterministic: bool, seed: int):
@@ -176,13 +180,17 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
     Returns:
         ``{"episodes", "seed", "success_rate", "mean_reward", "reward_se", "mean_length", "length_se",
-        "steps_per_s", "action_frequency", "end_frequency", **meta}``; ``mean_reward`` is x 100;
+        "steps_per_s", "action_frequency", "end_frequency", "contact", **meta}``; ``mean_reward`` is x 100;
         ``action_frequency[a]`` is the share of the episodes' actions that were action ``a`` (a collapsed
         policy shows here); ``end_frequency`` the shares of episodes that ended in ``"success"``, in
         ``"failure"`` (terminated without success: on the tabletop the hand left the image, on the drawer
         also a GRASP that did not open it) and in ``"truncation"`` (the horizon, or a MuJoCo instability). On
         the drawer (its info has ``handle_kind``) also ``"success_by_handle": {kind: {"episodes",
-        "success_rate"}}``.
+        "success_rate"}}``. Where the env's info has ``peak_finger_speed`` (the package's envs),
+        ``contact`` tells whether an episode touched anything (an action whose noise-free finger speed
+        exceeded :data:`CONTACT_SPEED`): ``{"threshold_rad_per_s", "share_touched", "ends_if_touched",
+        "ends_if_untouched", "mean_first_touch_step"}``, the ends as in ``end_frequency`` (None where no
+        episode is in the group); the step of the first touch counts from 1.
     """
     from gymnasium.vector import AutoresetMode, VectorEnv
     from tqdm.auto import tqdm
@@ -196,7 +204,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             f"policy: expected an object with reset(num_envs) and act(obs), got {type(policy).__name__}"
         )
     with_start = _accepts_episode_start(policy)
-    rewards, lengths, successes, handles, ends = [], [], [], [], []
+    rewards, lengths, successes, handles, ends, first_touch = [], [], [], [], [], []
     action_counts = np.zeros(int(getattr(env, "single_action_space", env.action_space).n), np.int64)
     bar = tqdm(total=int(episodes), unit="ep", desc="evaluate", disable=not progress, dynamic_ncols=True)
     t0, steps = time.perf_counter(), 0
@@ -208,6 +216,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
         quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
         count = np.zeros(n, np.int64)
         ep_ret, ep_len = np.zeros(n), np.zeros(n, np.int64)
+        ep_touch = np.zeros(n, np.int64)  # the step of the episode's first touch, 0 before it
         policy.reset(n)
         obs, _ = env.reset(seed=int(seed))
         start, pending = np.ones(n, bool), np.zeros(n, bool)
@@ -222,6 +231,9 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             action_counts += np.bincount(actions[counted], minlength=len(action_counts))
             ep_ret += np.where(live, r, 0.0)
             ep_len += live
+            if "peak_finger_speed" in info:
+                hit = live & (ep_touch == 0) & (np.asarray(info["peak_finger_speed"]) > CONTACT_SPEED)
+                ep_touch[hit] = ep_len[hit]
             done = (term | trunc) & live
             for i in np.flatnonzero(done):
                 if count[i] < quota[i]:
@@ -229,11 +241,12 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
                     lengths.append(int(ep_len[i]))
                     successes.append(bool(info["is_success"][i]))
                     ends.append(end_of(successes[-1], bool(term[i])))
+                    first_touch.append(int(ep_touch[i]) if "peak_finger_speed" in info else None)
                     if "handle_kind" in info:
                         handles.append(str(info["handle_kind"][i]))
                     count[i] += 1
                     bar.update(1)
-                ep_ret[i], ep_len[i] = 0.0, 0
+                ep_ret[i], ep_len[i], ep_touch[i] = 0.0, 0, 0
             start, pending = pending, done
     else:
         policy.reset(1)
@@ -241,7 +254,7 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
             obs, info = env.reset(seed=int(seed)) if k == 0 else env.reset()
             if k > 0:
                 policy.reset(1)
-            total, length, first = 0.0, 0, True
+            total, length, first, touch = 0.0, 0, True, None
             while True:
                 if with_start:
                     a = policy.act(obs, episode_start=np.array([first]))
@@ -251,12 +264,15 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
                 action_counts[a] += 1
                 obs, r, term, trunc, info = env.step(a)
                 total, length, steps = total + float(r), length + 1, steps + 1
+                if "peak_finger_speed" in info:
+                    touch = touch or (length if info["peak_finger_speed"] > CONTACT_SPEED else 0)
                 if term or trunc:
                     break
             rewards.append(total)
             lengths.append(length)
             successes.append(bool(info["is_success"]))
             ends.append(end_of(successes[-1], bool(term)))
+            first_touch.append(touch)
             if "handle_kind" in info:
                 handles.append(str(info["handle_kind"]))
             bar.update(1)
@@ -265,6 +281,8 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
     out.update(_summary(rewards, lengths, successes, steps, time.perf_counter() - t0))
     out["action_frequency"] = (action_counts / max(action_counts.sum(), 1)).tolist()
     out["end_frequency"] = {end: ends.count(end) / len(ends) for end in EPISODE_ENDS}
+    if all(t is not None for t in first_touch):
+        out["contact"] = contact_summary(first_touch, ends)
     if handles:
         kinds, ok = np.asarray(handles), np.asarray(successes)
         out["success_by_handle"] = {
@@ -275,6 +293,24 @@ def evaluate(policy, env, episodes: int, seed: int, *, progress: bool = True, **
 
 
 EPISODE_ENDS = ("success", "failure", "truncation")
+
+
+def contact_summary(first_touch: Sequence[int], ends: Sequence[str]) -> dict:
+    """``evaluate``'s ``contact``: per episode the step of its first touch (0: none) and how it ended."""
+    touched = [t > 0 for t in first_touch]
+
+    def shares(group: bool):
+        picked = [e for e, t in zip(ends, touched, strict=True) if t == group]
+        return {end: picked.count(end) / len(picked) for end in EPISODE_ENDS} if picked else None
+
+    steps = [t for t in first_touch if t > 0]
+    return {
+        "threshold_rad_per_s": CONTACT_SPEED,
+        "share_touched": sum(touched) / len(touched),
+        "ends_if_touched": shares(True),
+        "ends_if_untouched": shares(False),
+        "mean_first_touch_step": float(np.mean(steps)) if steps else None,
+    }
 
 
 def end_of(success: bool, terminated: bool) -> str:
@@ -411,8 +447,9 @@ def run_evaluation(a: Args) -> dict:
     out = {k: res[k] for k in keys}
     if boundary != "stay":
         out["belief_boundary"] = boundary
-    if "success_by_handle" in res:
-        out["success_by_handle"] = res["success_by_handle"]
+    for extra in ("success_by_handle", "contact"):
+        if extra in res:
+            out[extra] = res[extra]
     if a.json is not None:
         write_json_atomic(a.json, out)
     print(json.dumps(out, indent=2))

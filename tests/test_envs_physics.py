@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import envs
+from analysis.evaluate import CONTACT_SPEED
 from envs import MeshObject, Primitive, Scene, sim
 from tactile_bayes.actions import EAST, NORTH, SOUTH, WEST
 
@@ -27,7 +28,9 @@ def _walk_to(env, info, target):
 
 
 def test_fingers_read_zero_in_free_space_and_deflect_on_contact():
-    env = envs.TactileLocalizationEnv(scene=Scene([BOX]), max_steps=200, filter="uniform")  # physics only: no success
+    env = envs.TactileLocalizationEnv(
+        scene=Scene([BOX]), max_steps=200, filter="uniform"
+    )  # physics only: no success
     _, info = env.reset(seed=3)
     # the box spans pixels 28..35; go to its left, clear of it, on the row of its centre
     obs, info = _walk_to(env, info, (31, 8))
@@ -35,16 +38,21 @@ def test_fingers_read_zero_in_free_space_and_deflect_on_contact():
     for a in (NORTH, SOUTH, WEST, EAST, SOUTH, NORTH):  # direction changes: no inertial kick either
         obs, _, _, _, info = env.step(a)
         free.append(np.abs(obs["tactile"]).max())
+        # the info's contact signal is the same readings' peak, noise-free: nothing in free space
+        assert info["peak_finger_speed"] == pytest.approx(free[-1], abs=1e-6)
     assert max(free) < 1e-3, free
-    readings = []
+    readings, speeds = [], []
     for _ in range(8):  # sweep EAST across the box
         obs, _, term, trunc, info = env.step(EAST)
         readings.append(obs["tactile"])
+        speeds.append(info["peak_finger_speed"])
         if term or trunc:
             break
     r = np.concatenate(readings)  # (moves, tau, 2)
     peak = np.abs(r).max(axis=(0, 1))
     assert (peak > 0.5).all(), peak  # both fingers deflect by > 0.5 rad/s while climbing / dropping
+    np.testing.assert_allclose(speeds, [np.abs(x).max() for x in readings], rtol=1e-6)
+    assert max(speeds) > 100 * CONTACT_SPEED and max(free) < CONTACT_SPEED  # evaluate's touch count
     # climbing the near face turns the fingers backwards (negative about the hinge axis), as a signed signal
     assert r.min(axis=(0, 1)).max() < -0.5
 

@@ -22,7 +22,7 @@ from tactile_bayes.actions import MOVE_DELTAS
 KEYS = [
     "agent", "task", "scene", "episodes", "seed", "transition_noise", "observation_noise", "success_rate",
     "mean_reward", "reward_se", "mean_length", "length_se", "steps_per_s", "action_frequency",
-    "end_frequency",
+    "end_frequency", "contact",
 ]  # fmt: skip
 
 
@@ -171,6 +171,24 @@ def test_end_frequency_tells_leaving_the_image_from_the_horizon():
     env.close()
     assert planned["end_frequency"] == {"success": 0.0, "failure": 0.0, "truncation": 1.0}
     assert planned["mean_length"] == 20
+    # the plan crosses objects on purpose: every one of its episodes touched, all of them truncated
+    c = planned["contact"]
+    assert c["share_touched"] == 1.0 and c["ends_if_untouched"] is None
+    assert c["ends_if_touched"] == planned["end_frequency"] and 1 <= c["mean_first_touch_step"] <= 20
+
+
+def test_contact_counts_no_touch_on_an_empty_table_and_splits_ends_by_touch():
+    # a slab 6 mm tall, below the fingertips (9 mm above the table): seen in the depth image, never touched
+    slab = envs.Scene([envs.Primitive("box", (0.1, 0.1, 0.003), (0.0, 0.0))])
+    empty = envs.make_vec("TactileLocalization-v0", 2, scene=slab, filter="uniform", max_steps=20)
+    res = ev.evaluate(ev.RandomBeliefPolicy(4, seed=1), empty, episodes=6, seed=3, progress=False)
+    empty.close()
+    assert res["contact"]["share_touched"] == 0.0 and res["contact"]["ends_if_touched"] is None
+    assert res["contact"]["ends_if_untouched"] == res["end_frequency"]
+    split = ev.contact_summary([0, 3, 0, 1], ["failure", "success", "truncation", "success"])
+    assert split["share_touched"] == 0.5 and split["mean_first_touch_step"] == 2.0
+    assert split["ends_if_touched"] == {"success": 1.0, "failure": 0.0, "truncation": 0.0}
+    assert split["ends_if_untouched"] == {"success": 0.0, "failure": 0.5, "truncation": 0.5}
 
 
 def test_drawer_evaluation_breaks_success_down_by_handle_type():

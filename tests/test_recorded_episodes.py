@@ -22,6 +22,30 @@ import pytest
 DATA = Path(__file__).parent / "data"
 FIXTURE = DATA / "recorded_episodes.npz"
 BELIEF_DIGEST, BELIEF_FULL = "/belief#sha", "/belief#full"
+# info fields added after the recording: new data, not a change to the recorded episodes (each has its
+# own tests: peak_finger_speed in test_envs_physics.py)
+ADDED_AFTER_RECORDING = ("peak_finger_speed",)
+
+
+# The drawer's contacts (fingers on a handle, a grasp) amplify the last bits in which MuJoCo's arithmetic
+# differs between CPUs: on an AMD EPYC (AVX2, 2026-12-22) one row of the vector runs drifted from the
+# recording by up to 2.0e-2 rad/s in its readings (3.2e-3 of their largest) while every discrete field and
+# every other row stayed bit for bit. So the drawer's floats from the simulator must agree to this share
+# of the field's largest magnitude; the tabletop's are still compared exactly (equal on three CPU types).
+DRAWER_PHYSICS_ATOL = 1e-2
+
+
+def _drawer_physics(key: str, value: np.ndarray) -> bool:
+    run = key.split("|")[0]
+    drawer = "DrawerOpening" in run or run == "walks/drawer"
+    return drawer and np.issubdtype(value.dtype, np.floating) and not key.endswith("@t")
+
+
+def _recorded_field(key: str) -> bool:
+    """Whether ``key`` (a leaf name, ``.../info/x``, the vector env's mask ``.../info/_x``, ``...@t``) is a
+    field the recording has."""
+    leaf = key.removesuffix("@t").rsplit("/", 1)[-1].lstrip("_")
+    return leaf not in ADDED_AFTER_RECORDING
 
 
 def _recorder():
@@ -57,6 +81,7 @@ def _replay(kind: str, a, b) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize(("kind", "a", "b"), RUNS, ids=[f"{k}-{a}-{b}" for k, a, b in RUNS])
 def test_replay_matches_recording(recorded, kind, a, b):
     now = _replay(kind, a, b)
+    now = {k: v for k, v in now.items() if _recorded_field(k)}
     prefix = next(iter(now)).split("|")[0]
     old = {k: v for k, v in recorded.items() if k.split("|")[0] == prefix}
     assert old, f"no recording for {prefix}"
@@ -70,6 +95,16 @@ def test_replay_matches_recording(recorded, kind, a, b):
         if BELIEF_FULL in k and not k.endswith("@t"):
             np.testing.assert_allclose(
                 now[k], old[k], rtol=0, atol=1e-6, err_msg=f"{k}: differs from the recording"
+            )
+            continue
+        if _drawer_physics(k, now[k]):
+            scale = float(np.abs(old[k]).max())
+            np.testing.assert_allclose(
+                now[k],
+                old[k],
+                rtol=0,
+                atol=DRAWER_PHYSICS_ATOL * scale,
+                err_msg=f"{k}: differs from the recording",
             )
             continue
         assert np.array_equal(now[k], old[k]), f"{k}: differs from the recording"

@@ -472,9 +472,10 @@ class Core:
         tactile = np.zeros((b, MOVES_PER_ACTION, self.tau, 2), np.float32)
         errors: dict[int, str] = {}
         track = np.zeros(b)
+        speed = np.zeros(b)
         paths: dict[int, tuple] = {}
         if movers:
-            self._run_moves(movers, actions, commanded, tactile, errors, track, paths)
+            self._run_moves(movers, actions, commanded, tactile, errors, track, paths, speed)
         for a, rows in extra.items():
             getattr(task, task.extra_actions[a])(self, rows, errors, track)
 
@@ -530,6 +531,7 @@ class Core:
                 truncated[i] = True
                 info["filter_error"] = filter_error
             info["max_tracking_error_px"] = float(track[i])
+            info["peak_finger_speed"] = float(speed[i])
             row.done = bool(terminated[i] or truncated[i])
             row.ended = (bool(terminated[i]), bool(truncated[i]))
             infos[i] = {**self.info(i), **info}
@@ -541,8 +543,9 @@ class Core:
             infos[i] = self.info(i)
         return {"reward": rewards, "terminated": terminated, "truncated": truncated, "infos": infos}
 
-    def _run_moves(self, movers, actions, commanded, tactile, errors, track, paths) -> None:
-        """Plan, simulate in one rollout and read the five moves of each of ``movers``."""
+    def _run_moves(self, movers, actions, commanded, tactile, errors, track, paths, speed) -> None:
+        """Plan, simulate in one rollout and read the five moves of each of ``movers``; ``speed[i]`` gets
+        the largest finger speed of row ``i``'s noise-free readings (0 in free space: a contact signal)."""
         task, rows = self.task, self.rows
         n_act = len(movers)
         a = actions[movers]
@@ -593,6 +596,7 @@ class Core:
         ok_rows = [movers[j] for j in ok]
         tactile[ok_rows] = np.clip(r, -TACTILE_LIMIT, TACTILE_LIMIT)
         track[ok_rows] = err_px[ok]
+        speed[ok_rows] = np.abs(readings[ok]).max(axis=(1, 2, 3))
         for j, i in zip(ok, ok_rows, strict=True):
             rows[i].state = out[j, -1].copy()
             task.after_move(rows[i])

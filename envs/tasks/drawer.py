@@ -51,7 +51,8 @@ Observation ``Dict`` and info
 (argmax belief), ``"is_success"`` (the drawer opened), ``"handle_pixel"`` (float row, col of the handle's
 grasp point at the hand's plane), ``"handle_kind"``, ``"displacement"`` (dx, dz metres),
 ``"drawer_opening"`` (the slide's travel, metres), ``"grasped"`` (this step was a GRASP),
-``"max_tracking_error_px"`` and, on a MuJoCo instability, ``"sim_error"`` (the episode ends truncated).
+``"max_tracking_error_px"``, ``"peak_finger_speed"`` (as on the tabletop; 0 after a GRASP) and, on a
+MuJoCo instability, ``"sim_error"`` (the episode ends truncated).
 
 Data for filter training: :func:`envs.generate_walks` over this task (``generate_drawer_walks``) yields
 random walks in the tabletop walk format, confined to :func:`walk_region` (the handle +- the

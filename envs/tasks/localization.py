@@ -14,7 +14,10 @@ during an action; ``truncated`` after ``max_steps`` (32) actions, or on a MuJoCo
 models it): with probability ``transition_noise`` a move goes in one of the three other directions.
 
 info: ``"pixel"`` (true ``(row, col)``), ``"estimate"`` (argmax of the belief), ``"is_success"``,
-``"max_tracking_error_px"`` (the hand's largest distance from its commanded path during the action).
+``"max_tracking_error_px"`` (the hand's largest distance from its commanded path during the action),
+``"peak_finger_speed"`` (rad/s, the largest finger speed of the action's noise-free readings: 0 in free
+space, so a record of contact that observation noise does not blur; ``analysis.evaluate`` counts touches
+with it).
 
 :meth:`LocalizationTask.oracle_actions` is the task's scripted reference (``--agent scripted``): it
 reads the truth (the start pixel and the scene's true heights) and plans moves that sweep the fingertips
