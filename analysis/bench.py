@@ -169,20 +169,25 @@ def vector_env_call(preset: str, nthread: int, filt=None):
     return (lambda: vec.step(rng.integers(0, 4, NUM_ENVS))), vec.close
 
 
-def shipped_breakdown(preset: str, nthread: int, steps: int) -> dict:
-    """Where the shipped filter's time goes in the vector env: ms per vector step spent in the image
-    encoding of restarted episodes (``encode_image``, inside ``reset_rows``) and in the five moves'
-    update (``step_moves``), and the episodes restarted per vector step, over ``steps`` random-action
-    steps. Timed by wrapping the filter's two methods (an untimed pass, separate from the ratios')."""
+def shipped_breakdown(preset: str, nthread: int, seconds: float, repeats: int) -> dict:
+    """Where the shipped filter's time goes in the vector env, all from one run timed in turns: ms per
+    vector step of the no-op-filter env and of the shipped-filter env, and of the latter's time the ms
+    spent in the image encoding of restarted episodes (``encode_image``, inside ``reset_rows``) and in
+    the five moves' update (``step_moves``), timed by wrapping the filter's two methods; medians over
+    ``repeats`` rounds (each at least 20 steps, so that episodes restart in it). Also the episodes restarted
+    and the images encoded per vector step."""
     import numpy as np
 
     import envs
 
+    noop = envs.make_vec(
+        "TactileLocalization-v0", NUM_ENVS, scene=preset, nthread=nthread, filter=_noop_filter()
+    )
     vec = envs.make_vec("TactileLocalization-v0", NUM_ENVS, scene=preset, nthread=nthread)
     try:
         filt = vec.filter
         model = filt.observation_model
-        spent = {"encode": 0.0, "moves": 0.0, "encodes": 0}
+        spent = {"encode": 0.0, "moves": 0.0, "images": 0}
 
         def timed(fn, key):
             def wrapper(*a, **k):
@@ -192,29 +197,47 @@ def shipped_breakdown(preset: str, nthread: int, steps: int) -> dict:
                 finally:
                     spent[key] += time.perf_counter() - t0
                     if key == "encode":
-                        spent["encodes"] += int(a[0].shape[0])
+                        spent["images"] += int(a[0].shape[0])
 
             return wrapper
 
-        vec.reset(seed=0)
         rng = np.random.default_rng(0)
-        for _ in range(20):  # warm-up, untimed
-            vec.step(rng.integers(0, 4, NUM_ENVS))
+        for env in (noop, vec):
+            env.reset(seed=0)
+            for _ in range(10):  # warm-up, untimed
+                env.step(rng.integers(0, 4, NUM_ENVS))
         model.encode_image = timed(model.encode_image, "encode")
         filt.step_moves = timed(filt.step_moves, "moves")
-        ended, t0 = 0, time.perf_counter()
-        for _ in range(steps):
-            _, _, term, trunc, _ = vec.step(rng.integers(0, 4, NUM_ENVS))
-            ended += int((term | trunc).sum())
-        total = time.perf_counter() - t0
+        rounds: dict = {k: [] for k in ("noop", "shipped", "encode", "moves", "episodes", "images")}
+        budget = seconds / repeats
+        for _ in range(repeats):
+            n, t0 = 0, time.perf_counter()
+            while n < 20 or time.perf_counter() - t0 < budget:
+                noop.step(rng.integers(0, 4, NUM_ENVS))
+                n += 1
+            rounds["noop"].append((time.perf_counter() - t0) / n * 1e3)
+            spent.update(encode=0.0, moves=0.0, images=0)
+            n, ended, t0 = 0, 0, time.perf_counter()
+            while n < 20 or time.perf_counter() - t0 < budget:
+                _, _, term, trunc, _ = vec.step(rng.integers(0, 4, NUM_ENVS))
+                ended += int((term | trunc).sum())
+                n += 1
+            rounds["shipped"].append((time.perf_counter() - t0) / n * 1e3)
+            rounds["encode"].append(spent["encode"] / n * 1e3)
+            rounds["moves"].append(spent["moves"] / n * 1e3)
+            rounds["episodes"].append(ended / n)
+            rounds["images"].append(spent["images"] / n)
     finally:
         vec.close()
+        noop.close()
+    med = {k: statistics.median(v) for k, v in rounds.items()}
     return {
-        "vector_step_ms": total / steps * 1e3,
-        "encode_ms_per_step": spent["encode"] / steps * 1e3,
-        "moves_ms_per_step": spent["moves"] / steps * 1e3,
-        "episodes_per_step": ended / steps,
-        "images_encoded_per_step": spent["encodes"] / steps,
+        "noop_step_ms": med["noop"],
+        "vector_step_ms": med["shipped"],
+        "encode_ms_per_step": med["encode"],
+        "moves_ms_per_step": med["moves"],
+        "episodes_per_step": med["episodes"],
+        "images_encoded_per_step": med["images"],
     }
 
 
@@ -233,7 +256,7 @@ def environments(preset: str, nthread: int, seconds: float, repeats: int) -> dic
     finally:
         for close in (close_phys, close_single, close_noop, close_shipped):
             close()
-    breakdown = shipped_breakdown(preset, nthread, steps=max(60, int(40 * seconds)))
+    breakdown = shipped_breakdown(preset, nthread, 2 * seconds, repeats)
     return {
         "shipped_breakdown": breakdown,
         "physics_steps_per_s": NUM_ENVS * k / t["physics"],
@@ -611,8 +634,7 @@ def ratios(r: dict) -> dict:
         # the most shipped / no-op can reach with this image encoder: the no-op step plus the encodings
         # measured per step plus five moves at the fused floor
         out["vec_filter_over_noop_ceiling"] = {
-            p: (NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3)
-            / (NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3 + bd["encode_ms_per_step"] + 5 * floor)
+            p: bd["noop_step_ms"] / (bd["noop_step_ms"] + bd["encode_ms_per_step"] + 5 * floor)
             for p, bd in r["shipped_breakdown"].items()
         }
     ls = r.get("learned_step_ms", {})
@@ -733,16 +755,17 @@ def _breakdown_lines(r: dict) -> list[str]:
     lines = [
         "",
         f"Where the shipped filter's time goes (`analysis.bench.shipped_breakdown`: {NUM_ENVS} envs, random "
-        "actions, the filter's `encode_image` and `step_moves` timed in place, in a pass of its own). "
-        "The ceiling is what shipped / no-op would be if the five moves ran at the fused floor "
-        f"({5 * floor:.2f} ms at B = {NUM_ENVS}) and only the image encoding of restarted episodes stayed.",
+        "actions; the no-op and the shipped vector env timed in turns in a pass of their own, the shipped "
+        "filter's `encode_image` and `step_moves` timed in place). The ceiling is what shipped / no-op "
+        f"would be if the five moves ran at the fused floor ({5 * floor:.2f} ms at B = {NUM_ENVS}) and only "
+        "the image encoding of restarted episodes stayed.",
         "",
         "| preset | no-op step (ms) | shipped step (ms) | images encoded per step | encoding (ms per step) "
         "| five moves (ms per step) | rest (ms per step) | ceiling of shipped / no-op |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for p, b in bd.items():
-        noop = NUM_ENVS / r["vec_env_noop_steps_per_s"][p] * 1e3
+        noop = b["noop_step_ms"]
         rest = b["vector_step_ms"] - noop - b["encode_ms_per_step"] - b["moves_ms_per_step"]
         lines.append(
             f"| {p} | {noop:.2f} | {b['vector_step_ms']:.2f} | {b['images_encoded_per_step']:.2f} | "

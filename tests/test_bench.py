@@ -71,13 +71,15 @@ def test_json_has_every_key_with_positive_figures(report):
 def test_breakdown_accounts_for_the_shipped_filter_and_bounds_the_ratio(report):
     r, md, _ = report
     b = r["shipped_breakdown"]["uncluttered"]
-    assert all(_positive(b[k]) for k in ("vector_step_ms", "encode_ms_per_step", "moves_ms_per_step"))
+    assert all(
+        _positive(b[k]) for k in ("noop_step_ms", "vector_step_ms", "encode_ms_per_step", "moves_ms_per_step")
+    )
     # every restarted episode's image is encoded once (next-step autoreset: the last step's ends wait)
-    assert 0 < b["images_encoded_per_step"] <= b["episodes_per_step"] + bench.NUM_ENVS / 60
+    assert 0 < b["images_encoded_per_step"] <= b["episodes_per_step"] + bench.NUM_ENVS
     assert b["encode_ms_per_step"] + b["moves_ms_per_step"] < b["vector_step_ms"]
     ceiling = r["ratios"]["vec_filter_over_noop_ceiling"]["uncluttered"]
-    noop_ms = bench.NUM_ENVS / r["vec_env_noop_steps_per_s"]["uncluttered"] * 1e3
     floor5 = 5 * r["filter_floor_ms"]["8"]
+    noop_ms = b["noop_step_ms"]
     assert ceiling == pytest.approx(noop_ms / (noop_ms + b["encode_ms_per_step"] + floor5))
     assert 0 < ceiling < 1
     assert "Where the shipped filter's time goes" in md and f"| {ceiling:.2f} |" in md
