@@ -17,6 +17,9 @@ Writes into ``paper_figures/``:
   stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds.
 * ``fig4_belief_sequence.png``: one PPO-Belief episode per task (localisation, navigation), the belief
   over the depth image at each step, the true and estimated pixels and the trajectory.
+* ``table_boundary.md``: PPO-Belief localisation per training seed under the shipped belief boundary
+  ("stay", the sweep's evaluations) and under ``--belief-boundary exit`` (the experiment's evaluations in
+  ``results/experiments/belief-boundary-exit/s<seed>/eval_<scene>.json``), with the paired differences.
 * ``SUMMARY.md``: what was found, the paper's claimed orderings checked against our standard errors.
 
 Where a cell holds several training seeds, ours is the mean of the seeds' means and its standard
@@ -287,6 +290,53 @@ def table_drawer(evals) -> str:
     return text + "\n## Per handle type\n\n" + md_table(header, hrows)
 
 
+def load_boundary_evals(experiments: Path) -> dict[int, dict[str, dict]]:
+    """``{seed: {scene: evaluation}}`` of the belief-boundary experiment's "exit" seeds."""
+    out: dict[int, dict[str, dict]] = {}
+    for p in sorted(Path(experiments).glob("belief-boundary-exit/s*/eval_*.json")):
+        data = sweep.load_json(p)
+        seed = p.parent.name[1:]
+        if data is not None and "mean_reward" in data and seed.isdigit():
+            out.setdefault(int(seed), {})[p.stem.removeprefix("eval_")] = data
+    return out
+
+
+def table_boundary(evals, exit_evals: dict[int, dict[str, dict]]) -> str:
+    """Per seed, PPO-Belief localisation's mean reward under "stay" and "exit" and their difference (its
+    standard error from the two cells' episodes); then the means over the seeds that have both."""
+    header = ["seed", *(f"{s} {rule}" for s in SCENES for rule in ('"stay"', '"exit"', "exit − stay"))]
+    rows, diffs = [], {s: [] for s in SCENES}
+    for seed in sorted(exit_evals):
+        row = [str(seed)]
+        for scene in SCENES:
+            stay = [e for e in evals if (e["agent"], e["task"], e["scene"], e["policy"])
+                    == ("ppo-belief", "localization", scene, f"s{seed}")
+                    and e["transition_noise"] == 0 and e["observation_noise"] == 0]  # fmt: skip
+            ex = exit_evals[seed].get(scene)
+            st = stay[0] if stay else None
+            row += [fmt((st["mean_reward"], st["reward_se"])) if st else "not run",
+                    fmt((ex["mean_reward"], ex["reward_se"])) if ex else "not run"]  # fmt: skip
+            if st and ex:
+                d = ex["mean_reward"] - st["mean_reward"]
+                diffs[scene].append(d)
+                row.append(f"{d:+.2f} ± {math.hypot(ex['reward_se'], st['reward_se']):.2f}")
+            else:
+                row.append("—")
+        rows.append(row)
+    mean_row = ["mean"]
+    for scene in SCENES:
+        d = diffs[scene]
+        mean_row += ["", "", f"{np.mean(d):+.2f} over {plural(len(d), 'seed')}" if d else "—"]
+    text = (
+        '# The belief\'s boundary rule: PPO-Belief localisation trained under "stay" and under "exit"\n\n'
+        "Mean episodic reward x 100 ± standard error per training seed (the tables' budget and evaluation "
+        'episodes); "stay" is the shipped rule (the sweep\'s evaluations), "exit" the experiment of '
+        "REPRODUCTION.md. A difference's standard error is the two cells' episodes' only: it does not "
+        "count the spread between training seeds, which the seeds' own differences show.\n\n"
+    )
+    return text + md_table(header, [*rows, mean_row]) if rows else text + 'No "exit" seed evaluated.\n'
+
+
 def orderings(evals) -> list[str]:
     """The paper's claims Belief > Predict, > GRU, > Random, checked cell by cell at 2 standard errors, on
     the three tabletop scenes of localisation and navigation and on the drawer; then the gaps to the
@@ -555,7 +605,9 @@ def shown_path(path: Path) -> str:  # relative to the repository, so a fresh clo
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
-def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = None) -> dict:
+def make_all(
+    results: Path, out: Path, extra_runs=(), fig4_given: dict | None = None, experiments: Path | None = None
+) -> dict:
     from analysis.evaluate import load_policy
 
     out.mkdir(parents=True, exist_ok=True)
@@ -565,6 +617,12 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
         "table2.md": table2(evals),
         "table3.md": table3(evals),
         "table_drawer.md": table_drawer(evals),
+        "table_boundary.md": table_boundary(
+            evals,
+            load_boundary_evals(
+                experiments if experiments is not None else Path(results).parent / "experiments"
+            ),
+        ),
     }
     for name, text in tables.items():
         write_text_atomic(out / name, text)
@@ -603,7 +661,8 @@ def make_all(results: Path, out: Path, extra_runs=(), fig4_given: dict | None = 
         f"evaluation files, {len(curves)} training curves.",
         "",
         "- [Table I: localisation](table1.md), [Table II: navigation](table2.md), "
-        "[Table III: noise](table3.md), [drawer](table_drawer.md)",
+        "[Table III: noise](table3.md), [drawer](table_drawer.md), "
+        "[the belief's boundary rule](table_boundary.md)",
         "- Fig. 3: `fig3_training.png`" + ("; Fig. 4: `fig4_belief_sequence.png`" if policies else ""),
         "",
         "## The paper's orderings (PPO-Belief above the others), by 2 standard errors",

@@ -38,27 +38,16 @@ def _run(env, actions):
 def test_scripted_policy_that_knows_the_displacement_opens_every_handle_type(kind):
     env = gym.make("DrawerOpening-v0", handles=kind)
     u = env.unwrapped
-    opened = []
     for seed in range(8):
         env.reset(seed=seed)
         plan = u.oracle_actions()
         assert plan[-1] == GRASP and len(plan) <= drawer.MAX_STEPS
         obs, reward, term, trunc, info = _run(env, plan)
-        assert info["grasped"] and (term or trunc), (seed, info)
+        assert info["grasped"] and term and not trunc, (seed, info)
+        assert reward == 1.0 and info["is_success"], (kind, seed, info["drawer_opening"])
+        assert info["drawer_opening"] >= drawer.OPEN_THRESHOLD
         assert info["handle_kind"] == kind
-        opened.append(bool(info["is_success"]))
-        if "sim_error" in info:  # the grasp pushed the hand off its path: truncated, the last readings kept
-            assert trunc and not info["is_success"], (seed, info)
-            continue
         assert not obs["tactile"].any()  # GRASP has no tactile reading
-        if info["is_success"]:
-            assert reward == 1.0 and term and not trunc, (kind, seed, info)
-            assert info["drawer_opening"] >= drawer.OPEN_THRESHOLD
-    # The reference opens 96 % of 2,000 drawers (knob 98.1 %, REPRODUCTION.md), not all: the 5-pixel
-    # lattice can leave the grasp up to 2.5 px off the handle, where whether it holds turns on the last
-    # bits of the contact arithmetic (seed 4's knob opens on the Intel CPUs the project was built on; on an
-    # AMD EPYC the grasp pushes the hand 2.23 px off its path, a simulator error). So 7 of 8 per type.
-    assert sum(opened) >= 7, (kind, opened)
 
 
 def _offset_plan(u, rows: int, cols: int) -> list[int]:

@@ -151,20 +151,8 @@ def reference():
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_env_beliefs_match_the_reference(reference, env_id):
     got = run_env(env_id)
-    for key in ("reward", "terminated", "truncated", "estimate"):
+    for key in ("tactile", "reward", "terminated", "truncated", "estimate"):
         np.testing.assert_array_equal(got[key], reference[f"{env_id}/{key}"], err_msg=f"{env_id} {key}")
-    # The simulator's readings are the filter's input, not what this file tests: on an AMD EPYC (AVX2,
-    # 2026-12-22) the drawer's contacts gave readings 1.9e-5 rad/s (2e-5 of the largest) off the
-    # recording's, and the beliefs still met the bar below. Bit for bit on one CPU:
-    # test_envs_api.py::test_same_seed_same_episode_bit_for_bit.
-    ref_tactile = reference[f"{env_id}/tactile"]
-    np.testing.assert_allclose(
-        got["tactile"],
-        ref_tactile,
-        rtol=0,
-        atol=1e-3 * np.abs(ref_tactile).max(),
-        err_msg=f"{env_id} tactile",
-    )
     ref = reference[f"{env_id}/belief"]
     assert np.isfinite(got["belief"]).all()
     assert_beliefs_close(got["belief"], ref, env_id)
@@ -370,12 +358,7 @@ def _bilinear_brute_force(ll: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
             r0, c0 = math.floor(r), math.floor(c)
             fr, fc = r - r0, c - c0
             total = 0.0
-            corners = (
-                (0, 0, (1 - fr) * (1 - fc)),
-                (0, 1, (1 - fr) * fc),
-                (1, 0, fr * (1 - fc)),
-                (1, 1, fr * fc),
-            )
+            corners = ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc))
             for dr, dc, wt in corners:
                 if wt > 0:
                     total += wt * math.exp(float(ll[i, min(r0 + dr, h - 1), min(c0 + dc, w - 1)]))

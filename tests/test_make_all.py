@@ -143,3 +143,23 @@ def test_make_all_writes_every_output_deterministically(tmp_path):
     with pytest.raises(ValueError, match="expected a ppo-belief policy for navigation"):
         mk.make_all(results, out, fig4_given={"navigation": given["localization"]})
     assert json.loads(json.dumps(res["fig4"])) == given
+
+
+def test_boundary_table_pairs_each_exit_seed_with_the_same_seed_under_stay(tmp_path):
+    results, experiments = tmp_path / "sweep", tmp_path / "experiments"
+    for seed, stay, ex in ((1, 30.0, 34.5), (2, 40.0, 39.0)):
+        write_eval(results, "ppo-belief", "localization", f"s{seed}", mean_reward=stay, reward_se=0.3)
+        d = experiments / "belief-boundary-exit" / f"s{seed}"
+        d.mkdir(parents=True)
+        data = {"agent": "ppo-belief", "task": "localization", "scene": "uncluttered", "episodes": 100,
+                "mean_reward": ex, "reward_se": 0.4, "belief_boundary": "exit"}  # fmt: skip
+        evaluate.write_json_atomic(d / "eval_uncluttered.json", data)
+    # a noisy evaluation of the same seed is not the "stay" cell
+    write_eval(results, "ppo-belief", "localization", "s1", tn=0.05, mean_reward=1.0)
+    text = mk.table_boundary(mk.load_evals(results), mk.load_boundary_evals(experiments))
+    assert table_row(text, "1")[1:4] == ["30.00 ± 0.30", "34.50 ± 0.40", "+4.50 ± 0.50"]
+    assert table_row(text, "2")[1:4] == ["40.00 ± 0.30", "39.00 ± 0.40", "-1.00 ± 0.50"]
+    assert table_row(text, "2")[4:6] == ["not run", "not run"]  # no cluttered evaluation of either rule
+    assert table_row(text, "mean")[3] == "+1.75 over 2 seeds"
+    res = mk.make_all(results, tmp_path / "figs", experiments=experiments)
+    assert (tmp_path / "figs" / "table_boundary.md").read_text() == text == res["tables"]["table_boundary.md"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -25,20 +26,9 @@ BELIEF_DIGEST, BELIEF_FULL = "/belief#sha", "/belief#full"
 # info fields added after the recording: new data, not a change to the recorded episodes (each has its
 # own tests: peak_finger_speed in test_envs_physics.py)
 ADDED_AFTER_RECORDING = ("peak_finger_speed",)
-
-
-# The drawer's contacts (fingers on a handle, a grasp) amplify the last bits in which MuJoCo's arithmetic
-# differs between CPUs: on an AMD EPYC (AVX2, 2026-12-22) one row of the vector runs drifted from the
-# recording by up to 2.0e-2 rad/s in its readings (3.2e-3 of their largest) while every discrete field and
-# every other row stayed bit for bit. So the drawer's floats from the simulator must agree to this share
-# of the field's largest magnitude; the tabletop's are still compared exactly (equal on three CPU types).
-DRAWER_PHYSICS_ATOL = 1e-2
-
-
-def _drawer_physics(key: str, value: np.ndarray) -> bool:
-    run = key.split("|")[0]
-    drawer = "DrawerOpening" in run or run == "walks/drawer"
-    return drawer and np.issubdtype(value.dtype, np.floating) and not key.endswith("@t")
+# The recording's physics is MuJoCo 4.1.0's (pyproject.toml keeps mujoco below 4.2): 4.2.0 moves the
+# drawer's contacts off these bits (seen 2026-12-22), while the tabletop's stay the same
+_MUJOCO_NOTE = f" (MuJoCo {mujoco.__version__} installed; the recording's is 4.1.0)"
 
 
 def _recorded_field(key: str) -> bool:
@@ -97,17 +87,7 @@ def test_replay_matches_recording(recorded, kind, a, b):
                 now[k], old[k], rtol=0, atol=1e-6, err_msg=f"{k}: differs from the recording"
             )
             continue
-        if _drawer_physics(k, now[k]):
-            scale = float(np.abs(old[k]).max())
-            np.testing.assert_allclose(
-                now[k],
-                old[k],
-                rtol=0,
-                atol=DRAWER_PHYSICS_ATOL * scale,
-                err_msg=f"{k}: differs from the recording",
-            )
-            continue
-        assert np.array_equal(now[k], old[k]), f"{k}: differs from the recording"
+        assert np.array_equal(now[k], old[k]), f"{k}: differs from the recording{_MUJOCO_NOTE}"
 
 
 def test_recording_covers_every_ending(recorded):
