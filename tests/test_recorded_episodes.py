@@ -26,9 +26,9 @@ BELIEF_DIGEST, BELIEF_FULL = "/belief#sha", "/belief#full"
 # info fields added after the recording: new data, not a change to the recorded episodes (each has its
 # own tests: peak_finger_speed in test_envs_physics.py)
 ADDED_AFTER_RECORDING = ("peak_finger_speed",)
-# The recording's physics is MuJoCo 4.1.0's (pyproject.toml keeps mujoco below 4.2): 4.2.0 moves the
-# drawer's contacts off these bits (seen 2026-12-22), while the tabletop's stay the same
-_MUJOCO_NOTE = f" (MuJoCo {mujoco.__version__} installed; the recording's is 4.1.0)"
+# The recording's physics is MuJoCo 4.0.1's, which 4.1.0 reproduces bit for bit (pyproject.toml keeps
+# mujoco below 4.2): 4.2.0 moves the drawer's contacts off these bits (seen 2026-12-22), not the tabletop's
+_MUJOCO_NOTE = f" (MuJoCo {mujoco.__version__} installed; recorded with 4.0.1, reproduced by 4.1.0)"
 
 
 def _recorded_field(key: str) -> bool:
