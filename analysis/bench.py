@@ -170,12 +170,12 @@ def vector_env_call(preset: str, nthread: int, filt=None):
 
 
 def shipped_breakdown(preset: str, nthread: int, seconds: float, repeats: int) -> dict:
-    """Where the shipped filter's time goes in the vector env, all from one run timed in turns: ms per
-    vector step of the no-op-filter env and of the shipped-filter env, and of the latter's time the ms
-    spent in the image encoding of restarted episodes (``encode_image``, inside ``reset_rows``) and in
-    the five moves' update (``step_moves``), timed by wrapping the filter's two methods; medians over
-    ``repeats`` rounds (each at least 20 steps, so that episodes restart in it). Also the episodes restarted
-    and the images encoded per vector step."""
+    """Where the shipped filter's time goes in the vector env: the no-op-filter env's and the
+    shipped-filter env's ms per vector step, timed in turns (:func:`_interleaved`, at least 20 steps per
+    repeat, so that episodes restart in each) in a pass of their own, and per shipped vector step the ms
+    in the image encoding of restarted episodes (``encode_image``, inside ``reset_rows``) and in the five
+    moves' update (``step_moves``), timed by wrapping the filter's two methods, with the episodes
+    restarted and the images encoded."""
     import numpy as np
 
     import envs
@@ -187,7 +187,7 @@ def shipped_breakdown(preset: str, nthread: int, seconds: float, repeats: int) -
     try:
         filt = vec.filter
         model = filt.observation_model
-        spent = {"encode": 0.0, "moves": 0.0, "images": 0}
+        spent = {"encode": 0.0, "moves": 0.0, "images": 0, "steps": 0, "ended": 0}
 
         def timed(fn, key):
             def wrapper(*a, **k):
@@ -208,36 +208,28 @@ def shipped_breakdown(preset: str, nthread: int, seconds: float, repeats: int) -
                 env.step(rng.integers(0, 4, NUM_ENVS))
         model.encode_image = timed(model.encode_image, "encode")
         filt.step_moves = timed(filt.step_moves, "moves")
-        rounds: dict = {k: [] for k in ("noop", "shipped", "encode", "moves", "episodes", "images")}
-        budget = seconds / repeats
-        for _ in range(repeats):
-            n, t0 = 0, time.perf_counter()
-            while n < 20 or time.perf_counter() - t0 < budget:
-                noop.step(rng.integers(0, 4, NUM_ENVS))
-                n += 1
-            rounds["noop"].append((time.perf_counter() - t0) / n * 1e3)
-            spent.update(encode=0.0, moves=0.0, images=0)
-            n, ended, t0 = 0, 0, time.perf_counter()
-            while n < 20 or time.perf_counter() - t0 < budget:
-                _, _, term, trunc, _ = vec.step(rng.integers(0, 4, NUM_ENVS))
-                ended += int((term | trunc).sum())
-                n += 1
-            rounds["shipped"].append((time.perf_counter() - t0) / n * 1e3)
-            rounds["encode"].append(spent["encode"] / n * 1e3)
-            rounds["moves"].append(spent["moves"] / n * 1e3)
-            rounds["episodes"].append(ended / n)
-            rounds["images"].append(spent["images"] / n)
+
+        def shipped():
+            _, _, term, trunc, _ = vec.step(rng.integers(0, 4, NUM_ENVS))
+            spent["steps"] += 1
+            spent["ended"] += int((term | trunc).sum())
+
+        t = _interleaved(
+            {"noop": (lambda: noop.step(rng.integers(0, 4, NUM_ENVS)), 20), "shipped": (shipped, 20)},
+            seconds,
+            repeats,
+        )
     finally:
         vec.close()
         noop.close()
-    med = {k: statistics.median(v) for k, v in rounds.items()}
+    steps = spent["steps"]
     return {
-        "noop_step_ms": med["noop"],
-        "vector_step_ms": med["shipped"],
-        "encode_ms_per_step": med["encode"],
-        "moves_ms_per_step": med["moves"],
-        "episodes_per_step": med["episodes"],
-        "images_encoded_per_step": med["images"],
+        "noop_step_ms": t["noop"] * 1e3,
+        "vector_step_ms": t["shipped"] * 1e3,
+        "encode_ms_per_step": spent["encode"] / steps * 1e3,
+        "moves_ms_per_step": spent["moves"] / steps * 1e3,
+        "episodes_per_step": spent["ended"] / steps,
+        "images_encoded_per_step": spent["images"] / steps,
     }
 
 
