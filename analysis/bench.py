@@ -750,18 +750,18 @@ def _breakdown_lines(r: dict) -> list[str]:
         "actions; the no-op and the shipped vector env timed in turns in a pass of their own, the shipped "
         "filter's `encode_image` and `step_moves` timed in place). The ceiling is what shipped / no-op "
         f"would be if the five moves ran at the fused floor ({5 * floor:.2f} ms at B = {NUM_ENVS}) and only "
-        "the image encoding of restarted episodes stayed.",
+        "the image encoding of restarted episodes stayed. The two envs play different episodes (the shipped "
+        "filter's successes end some early), so their physics differ and the two steps' difference is not "
+        "the filter's time alone.",
         "",
         "| preset | no-op step (ms) | shipped step (ms) | images encoded per step | encoding (ms per step) "
-        "| five moves (ms per step) | rest (ms per step) | ceiling of shipped / no-op |",
-        "|---|---|---|---|---|---|---|---|",
+        "| five moves (ms per step) | ceiling of shipped / no-op |",
+        "|---|---|---|---|---|---|---|",
     ]
     for p, b in bd.items():
-        noop = b["noop_step_ms"]
-        rest = b["vector_step_ms"] - noop - b["encode_ms_per_step"] - b["moves_ms_per_step"]
         lines.append(
-            f"| {p} | {noop:.2f} | {b['vector_step_ms']:.2f} | {b['images_encoded_per_step']:.2f} | "
-            f"{b['encode_ms_per_step']:.2f} | {b['moves_ms_per_step']:.2f} | {rest:.2f} | "
+            f"| {p} | {b['noop_step_ms']:.2f} | {b['vector_step_ms']:.2f} | {b['images_encoded_per_step']:.2f} | "
+            f"{b['encode_ms_per_step']:.2f} | {b['moves_ms_per_step']:.2f} | "
             f"{q['vec_filter_over_noop_ceiling'][p]:.2f} |"
         )
     return lines
