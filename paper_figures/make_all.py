@@ -309,17 +309,15 @@ def table_boundary(evals, exit_evals: dict[int, dict[str, dict]]) -> str:
     for seed in sorted(exit_evals):
         row = [str(seed)]
         for scene in SCENES:
-            stay = [e for e in evals if (e["agent"], e["task"], e["scene"], e["policy"])
-                    == ("ppo-belief", "localization", scene, f"s{seed}")
-                    and e["transition_noise"] == 0 and e["observation_noise"] == 0]  # fmt: skip
+            # this seed's noise-free "stay" cell, as every table reads one
+            st = cell([e for e in evals if e["policy"] == f"s{seed}"], "ppo-belief", "localization", scene)
             ex = exit_evals[seed].get(scene)
-            st = stay[0] if stay else None
-            row += [fmt((st["mean_reward"], st["reward_se"])) if st else "not run",
+            row += [fmt(st[:2]) if st else "not run",
                     fmt((ex["mean_reward"], ex["reward_se"])) if ex else "not run"]  # fmt: skip
             if st and ex:
-                d = ex["mean_reward"] - st["mean_reward"]
+                d = ex["mean_reward"] - st[0]
                 diffs[scene].append(d)
-                row.append(f"{d:+.2f} ± {math.hypot(ex['reward_se'], st['reward_se']):.2f}")
+                row.append(f"{d:+.2f} ± {math.hypot(ex['reward_se'], st[1]):.2f}")
             else:
                 row.append("—")
         rows.append(row)
