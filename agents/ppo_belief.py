@@ -153,6 +153,12 @@ class Args:
     with); "exit" drops it, so the belief is conditioned on the hand still being on the image, as it is
     while the episode runs. Under "stay" the probability piles up on the border the hand walked towards,
     and the belief's maximum sits there in about half of a random walk's steps"""
+    start_margin: int = 0
+    """tabletop tasks: draw the start pixel at least this many pixels from every image edge, the belief
+    starting uniform over that central square (envs' ``start_margin``; 0, anywhere on the image, is the
+    paper's uniform prior and every shipped policy's setting). Leaving the image ends an episode, so
+    how far a hand can move blind before it may leave caps how often any agent touches an object
+    (``analysis.blind_search``)"""
     device: str = "auto"
     """torch device for the network: auto (cuda if available, else cpu), cpu, cuda, cuda:1, ..."""
     torch_threads: int = 1
@@ -227,6 +233,8 @@ def make_env(args: Args, num_envs: int) -> envs.TabletopVectorEnv:
         kwargs["filter"] = args.env_filter
     if args.belief_boundary != "stay":
         kwargs["belief_boundary"] = args.belief_boundary
+    if args.start_margin:
+        kwargs["start_margin"] = args.start_margin
     return envs.make_vec(TASK_IDS[args.task], num_envs, **kwargs)
 
 
@@ -265,6 +273,10 @@ def check_args(args: Args) -> None:
         raise ArgumentError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
     if args.task not in TASK_IDS:
         raise ArgumentError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
+    if args.start_margin and args.task == "drawer":
+        raise ArgumentError("--start-margin: a tabletop setting; the drawer's start is set by its displacement")
+    if isinstance(args.start_margin, bool) or not isinstance(args.start_margin, int) or not 0 <= args.start_margin <= 31:
+        raise ArgumentError(f"--start-margin: expected an integer in [0, 31] (pixels from the edge), got {args.start_margin!r}")
 
 
 def update_thread_count(args: Args) -> int:

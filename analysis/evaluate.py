@@ -344,6 +344,9 @@ class Args:
     """probability in [0, 1] that a pixel move goes in another direction than commanded"""
     observation_noise: float = 0.0
     """standard deviation (>= 0) of Gaussian noise on every tactile reading, rad/s"""
+    start_margin: int | None = None
+    """tabletop: start pixels at least this many pixels from every image edge (envs' ``start_margin``);
+    None: the setting the policy was trained with (0 for the shipped ones and the weightless agents)"""
     num_envs: int = 8
     """sub-environments of the vector env"""
     device: str = "cpu"
@@ -371,6 +374,10 @@ def check_args(a: Args) -> None:
     require(
         a.task != "drawer" or a.scene == "uncluttered",
         "--scene: the drawer task has no scene presets (leave --scene at its default)",
+    )
+    require(
+        a.start_margin is None or (0 <= a.start_margin <= 31 and a.task != "drawer"),
+        f"--start-margin: expected pixels in [0, 31] on a tabletop task, got {a.start_margin} on {a.task}",
     )
     require(a.agent not in WEIGHTLESS or a.checkpoint is None, f"--checkpoint: {a.agent} has no weights")
     only = ONLY_TASKS.get(a.agent, (a.task,))
@@ -413,6 +420,11 @@ def run_evaluation(a: Args) -> dict:
     boundary = (getattr(policy, "config", None) or {}).get("args", {}).get("belief_boundary", "stay")
     if boundary != "stay":
         kwargs["belief_boundary"] = boundary
+    margin = a.start_margin
+    if margin is None:  # the task the policy learned
+        margin = (getattr(policy, "config", None) or {}).get("args", {}).get("start_margin", 0)
+    if margin:
+        kwargs["start_margin"] = margin
     env = envs.make_vec(TASK_IDS[a.task], a.num_envs, **kwargs)
     if policy is None:
         policy = ScriptedPolicy(env)
@@ -447,6 +459,8 @@ def run_evaluation(a: Args) -> dict:
     out = {k: res[k] for k in keys}
     if boundary != "stay":
         out["belief_boundary"] = boundary
+    if margin:
+        out["start_margin"] = margin
     for extra in ("success_by_handle", "contact"):
         if extra in res:
             out[extra] = res[extra]

@@ -121,7 +121,9 @@ def check_int(value, name: str, lo: int, hi: int | None = None) -> int:
     value = int(value)
     if value < lo or (hi is not None and value > hi):
         raise ValueError(
-            f"{name}: expected an integer in [{lo}, {hi if hi is not None else 'inf'}), got {value}"
+            f"{name}: expected an integer in [{lo}, {hi}], got {value}"
+            if hi is not None
+            else f"{name}: expected an integer >= {lo}, got {value}"
         )
     return value
 

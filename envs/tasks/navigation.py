@@ -17,6 +17,18 @@ from .tabletop import TabletopTask, pixel_distance
 EPSILON = 3
 
 
+def reachable_goals(start, n: int) -> np.ndarray:
+    """Flat indices (row-major, ascending) of the ``n x n`` pixels within ``L1 <= EPSILON`` of the lattice
+    ``start + 5 k`` that a hand starting at pixel ``start`` ``(row, col)`` reaches without transition
+    noise: where a goal is drawn."""
+    axis = np.arange(n)
+    d_row, d_col = (
+        np.abs(axis[:, None] - axis[None, int(s) % MOVES_PER_ACTION :: MOVES_PER_ACTION]).min(axis=1)
+        for s in start
+    )
+    return np.flatnonzero(d_row[:, None] + d_col[None, :] <= EPSILON)
+
+
 class NavigationTask(TabletopTask):
     name = "navigation"
 
@@ -24,13 +36,7 @@ class NavigationTask(TabletopTask):
         # A uniform pixel would be 2 off the reachable lattice in both row and column 4 times in 25, out
         # of reach of any policy.
         n = core.image_size
-        axis = np.arange(n)
-        d_row, d_col = (
-            np.abs(axis[:, None] - axis[None, int(s) % MOVES_PER_ACTION :: MOVES_PER_ACTION]).min(axis=1)
-            for s in row.pixel
-        )
-        reachable = np.flatnonzero(d_row[:, None] + d_col[None, :] <= EPSILON)
-        row.goal = np.array(divmod(int(rng.choice(reachable)), n), dtype=np.int64)
+        row.goal = np.array(divmod(int(rng.choice(reachable_goals(row.pixel, n))), n), dtype=np.int64)
 
     def outcome(self, row) -> tuple[float, bool]:
         success = self.is_success(row)

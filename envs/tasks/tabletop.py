@@ -5,7 +5,9 @@ top-down depth image of the table (taken once, before any touch) and the touches
 fingers are all it has. The state is the hand's pixel; the prior is uniform over the image. Every
 episode draws its scene (``scene=`` a preset, resampled per episode, or a fixed :class:`envs.Scene`), its
 depth noise and a start pixel with both fingers in free space, from streams spawned off the episode's
-seed. The tasks differ only in their goal and success: see :mod:`envs.tasks.localization` and
+seed. ``start_margin=k`` (default 0) draws the start at least ``k`` pixels from every image edge, and
+the belief then starts uniform over that central square: the task with a table that reaches beyond
+the image, where a hand can move blind for a while before it leaves. The tasks differ only in their goal and success: see :mod:`envs.tasks.localization` and
 :mod:`envs.tasks.navigation`.
 """
 
@@ -14,6 +16,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from tactile_bayes.checks import check_int
 
 from ..core.pipeline import Core, Row, Task
 from ..depth_noise import preprocess
@@ -30,10 +34,21 @@ class TabletopTask(Task):
 
     presets = PRESETS
 
-    def __init__(self, scene="uncluttered"):
+    def __init__(self, scene="uncluttered", start_margin: int = 0):
         self.scene_arg = check_scene_arg(scene)
+        self.start_margin = start_margin
 
     def configure(self, core: Core) -> None:
+        n = core.image_size
+        # A start this far from every edge (0: anywhere, the default and the shipped policies' setting)
+        # can move that far blind before it may leave the image, which is what caps how often any agent
+        # finds an object (analysis.blind_search; REPRODUCTION.md has the shares per margin).
+        self.start_margin = check_int(self.start_margin, "start_margin", 0, (n - 1) // 2)
+        self._start_prior = None
+        if self.start_margin:
+            m = self.start_margin
+            self._start_prior = np.zeros((n, n))
+            self._start_prior[m : n - m, m : n - m] = 1.0  # the belief starts uniform where a start can be
         self.camera = sim.Camera(core.image_size)
         self.pitch = self.camera.pitch(sim.HAND_HEIGHT)
         self.fixed_model = None
@@ -118,9 +133,9 @@ class TabletopTask(Task):
             raw = core.depth_noise.corrupt(row.depth_m, depth_rng)
             observed = preprocess(raw, core.depth_noise, fill_depth=sim.CAMERA_HEIGHT)
         row.depth = sim.normalise_depth(observed).astype(np.float32)
-        n = core.image_size
+        n, lo = core.image_size, self.start_margin
         for _ in range(MAX_START_TRIES):
-            start = place_rng.integers(0, n, size=2)
+            start = place_rng.integers(lo, n - lo, size=2)
             sim.set_hand(m, d, lay, self.camera.pixel_to_world(start[None], sim.HAND_HEIGHT)[0])
             if not sim.fingers_touch_objects(m, d, lay):
                 break
@@ -130,6 +145,7 @@ class TabletopTask(Task):
                 "covers (almost) the whole table"
             )
         row.pixel = start.astype(np.int64)
+        row.prior = self._start_prior
         row.state = sim.get_state(m, d, lay)
         self.place_goal(core, row, place_rng)
 
