@@ -273,10 +273,11 @@ def check_args(args: Args) -> None:
         raise ArgumentError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
     if args.task not in TASK_IDS:
         raise ArgumentError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
-    if args.start_margin and args.task == "drawer":
+    margin = args.start_margin
+    if isinstance(margin, bool) or not isinstance(margin, int) or not 0 <= margin <= 31:
+        raise ArgumentError(f"--start-margin: expected an integer in [0, 31] (pixels from the edge), got {margin!r}")
+    if margin and args.task == "drawer":
         raise ArgumentError("--start-margin: a tabletop setting; the drawer's start is set by its displacement")
-    if isinstance(args.start_margin, bool) or not isinstance(args.start_margin, int) or not 0 <= args.start_margin <= 31:
-        raise ArgumentError(f"--start-margin: expected an integer in [0, 31] (pixels from the edge), got {args.start_margin!r}")
 
 
 def update_thread_count(args: Args) -> int:

@@ -1,25 +1,30 @@
-"""How often can *any* localisation agent touch an object? The best blind search, per scene.
+"""How often can *any* agent touch an object? The best blind search, per scene.
 
-    python -m analysis.blind_search --scene uncluttered --scenes 40 --json results/blind_search/uncluttered.json
+    python -m analysis.blind_search --scenes 40 --json results/blind_search/localization_uncluttered.json
+    python -m analysis.blind_search --task navigation --scenes 100 \
+        --json results/blind_search/navigation_uncluttered.json
 
 Why a search over action sequences bounds every agent. Until the hand first touches an object, every
-reading of a noise-free localisation episode is the free-space zero, whatever the start pixel; the
-episode that goes on is one whose hand has not left the image. So up to its first touch an agent's
-inputs (depth image, belief, readings) are the same for every start pixel that has neither touched nor
-left: a policy, however clever, plays one action sequence per scene until it touches (a stochastic
-policy, a mixture of such sequences, does no better than the best of them). The share of start pixels
-that a sequence of ``horizon`` actions touches before it leaves the image therefore bounds the share of
-episodes in which any agent touches anything; and localisation almost never succeeds without a touch
-(2-3 % of episodes for every agent measured, ``contact`` in ``analysis.evaluate``'s JSON).
+reading of a noise-free episode is the free-space zero, whatever the start pixel; the episode that goes
+on is one whose hand has not left the image. So up to its first touch an agent's inputs (depth image,
+belief, readings, goal) are the same for every start pixel that has neither touched nor left: a policy,
+however clever, plays one action sequence per episode until it touches (a stochastic policy, a mixture
+of such sequences, does no better than the best of them). The share of start pixels that a sequence of
+``horizon`` actions touches before it leaves the image therefore bounds the share of episodes in which
+any agent touches anything, and localisation seldom succeeds without a touch (``contact`` in
+``analysis.evaluate``'s JSON; REPRODUCTION.md has the shares). For navigation a hand that ends a move
+within the goal's ``L1 <= 3`` before touching counts too, and the start pixels are weighted by their
+probability given the goal (:func:`start_weights`).
 
 Contact here is geometric (:func:`envs.tasks.localization.touching_moves`: a fingertip's straight path
 crosses a pixel taller than the fingertips' lowest point), and a start pixel is one whose two fingertip
 pixels are not on such a pixel (:func:`free_starts`; the env draws starts until MuJoCo finds both
-fingers free). :func:`best_blind_sequence` searches the sequences by beam search over the states
-``(displacement, start pixels neither touched nor left)``: two prefixes in the same state have the same
-future, so keeping the one that touched more loses nothing, and with ``width=None`` the search is exact.
-With a finite width it finds a sequence, so its share is a lower bound on the best one; the tests check
-it against enumerating every sequence, and REPRODUCTION.md records how it moves with the width.
+fingers free), kept ``--start-margin`` pixels from the edges as the env's ``start_margin`` keeps them.
+:func:`best_blind_sequence` searches the sequences by beam search over the states ``(displacement,
+start pixels neither touched nor left)``: two prefixes in the same state have the same future, so
+keeping the one that touched more loses nothing, and with ``width=None`` the search is exact. With a
+finite width it finds a sequence, so its share is a lower bound on the best one; the tests check it
+against enumerating every sequence, and REPRODUCTION.md records how it moves with the width.
 """
 
 from __future__ import annotations
@@ -220,10 +225,11 @@ def goal_region(goal_pixel, n: int, epsilon: int) -> np.ndarray:
     return np.abs(rr - int(goal_pixel[0])) + np.abs(cc - int(goal_pixel[1])) <= epsilon
 
 
-def episode_arrays(env, seed: int, task: str = "localization"):
+def episode_arrays(env, seed: int, task: str = "localization", start_margin: int = 0):
     """``(touches, free, goal, weights)`` of the episode a one-row vector ``env`` of ``task`` starts at
-    ``seed``: from its observed depth image and its fingers' geometry, and for navigation the goal's
-    region and the start distribution given the goal (``None, None`` for localisation)."""
+    ``seed``: from its observed depth image and its fingers' geometry (``free`` kept ``start_margin``
+    pixels from every edge, where the env draws its starts), and for navigation the goal's region and
+    the start distribution given the goal (``None, None`` for localisation)."""
     from envs import sim
     from envs.tasks import navigation
     from envs.tasks.localization import touching_moves
@@ -233,6 +239,11 @@ def episode_arrays(env, seed: int, task: str = "localization"):
     threshold = float(sim.height_to_normalised(sim.TIP_HEIGHT - sim.TIP_RADIUS))  # the fingertips' lowest point
     depth = obs["depth"][0]
     touches, free = touching_moves(depth, tips, threshold), free_starts(depth, tips, threshold)
+    if start_margin:
+        n, m = depth.shape[0], start_margin
+        square = np.zeros((n, n), bool)
+        square[m : n - m, m : n - m] = True
+        free &= square
     if task != "navigation":
         return touches, free, None, None
     g = info["goal"][0]
@@ -252,6 +263,8 @@ class Args:
     """how many episodes' scenes (and goals), drawn by env resets at seeds ``seed .. seed + scenes - 1``"""
     seed: int = 100
     """the first scene's seed"""
+    start_margin: int = 0
+    """start pixels at least this far from every image edge (envs' ``start_margin``; 0: anywhere)"""
     horizon: int = 32
     """actions per sequence (the task's horizon)"""
     width: int = 500
@@ -268,18 +281,19 @@ def main_args(a: Args) -> dict:
     require(a.scenes >= 1, f"--scenes: expected an integer >= 1, got {a.scenes}")
     require(a.horizon >= 1, f"--horizon: expected an integer >= 1, got {a.horizon}")
     require(a.width >= 0, f"--width: expected an integer >= 0 (0: exact), got {a.width}")
+    require(0 <= a.start_margin <= 31, f"--start-margin: expected pixels in [0, 31], got {a.start_margin}")
     require(a.random_sequences >= 0, f"--random-sequences: expected an integer >= 0, got {a.random_sequences}")
-    import envs
     from tqdm.auto import tqdm
 
+    import envs
     from analysis import evaluate as ev
 
     env_id = {"localization": "TactileLocalization-v0", "navigation": "TactileNavigation-v0"}[a.task]
-    env = envs.make_vec(env_id, 1, filter="uniform", scene=a.scene)
+    env = envs.make_vec(env_id, 1, filter="uniform", scene=a.scene, start_margin=a.start_margin)
     rng = np.random.default_rng(a.seed)
     best, random_share, by_step, sequences = [], [], [], []
     for seed in tqdm(range(a.seed, a.seed + a.scenes), desc="scenes", disable=not (a.progress and sys.stderr.isatty())):
-        touches, free, goal, weights = episode_arrays(env, seed, a.task)
+        touches, free, goal, weights = episode_arrays(env, seed, a.task, a.start_margin)
         found = best_blind_sequence(touches, free, a.horizon, a.width or None, goal=goal, weights=weights)
         best.append(found.share)
         by_step.append(found.by_step)
@@ -297,7 +311,7 @@ def main_args(a: Args) -> dict:
     curve = np.mean(by_step, 0)
     out = {
         "command": command_line(), "task": a.task, "scene": a.scene, "scenes": a.scenes, "seed": a.seed,
-        "horizon": a.horizon, "width": a.width, "random_sequences": a.random_sequences,
+        "start_margin": a.start_margin, "horizon": a.horizon, "width": a.width, "random_sequences": a.random_sequences,
         "best_share": mean_se(best),
         "best_share_by_step": {str(k): float(curve[k - 1]) for k in REPORT_STEPS if k <= a.horizon},
         "random_share": mean_se(random_share) if a.random_sequences else None,

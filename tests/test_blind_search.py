@@ -8,7 +8,14 @@ import itertools
 import numpy as np
 import pytest
 
-from analysis.blind_search import best_blind_sequence, first_touch, free_starts, goal_region, main, start_weights
+from analysis.blind_search import (
+    best_blind_sequence,
+    first_touch,
+    free_starts,
+    goal_region,
+    main,
+    start_weights,
+)
 from tactile_bayes.actions import MOVE_DELTAS, MOVES_PER_ACTION
 
 
@@ -97,7 +104,7 @@ def test_start_weights_are_the_start_distribution_given_the_goal():
     free = np.random.default_rng(0).random((n, n)) < 0.8
     for goal in ((0, 0), (8, 11), (16, 3)):
         expected = np.zeros((n, n))
-        for r, c in zip(*np.nonzero(free)):
+        for r, c in zip(*np.nonzero(free), strict=True):
             reach = reachable_goals((r, c), n)
             expected[r, c] = (goal[0] * n + goal[1] in reach) / len(reach)
         np.testing.assert_allclose(start_weights(free, goal), expected, rtol=0, atol=0)
@@ -151,3 +158,16 @@ def test_cli_rejects_bad_arguments(capsys):
         main(["--scenes", "0"])
     assert e.value.code != 0
     assert "--scenes: expected an integer >= 1" in capsys.readouterr().err
+
+
+def test_a_start_margin_keeps_the_starts_in_the_envs_square():
+    import envs
+    from analysis.blind_search import episode_arrays
+
+    env = envs.make_vec("TactileLocalization-v0", 1, filter="uniform", start_margin=16)
+    touches, free, _, _ = episode_arrays(env, 3, start_margin=16)
+    _, info = env.reset(seed=3)
+    env.close()
+    rows, cols = np.nonzero(free)
+    assert rows.min() >= 16 and rows.max() <= 47 and cols.min() >= 16 and cols.max() <= 47
+    assert free[tuple(info["pixel"][0])]  # the env's own start is one of them

@@ -7,8 +7,8 @@ episode draws its scene (``scene=`` a preset, resampled per episode, or a fixed 
 depth noise and a start pixel with both fingers in free space, from streams spawned off the episode's
 seed. ``start_margin=k`` (default 0) draws the start at least ``k`` pixels from every image edge, and
 the belief then starts uniform over that central square: the task with a table that reaches beyond
-the image, where a hand can move blind for a while before it leaves. The tasks differ only in their goal and success: see :mod:`envs.tasks.localization` and
-:mod:`envs.tasks.navigation`.
+the image, where a hand can move blind for a while before it leaves. The tasks differ only in their
+goal and success: see :mod:`envs.tasks.localization` and :mod:`envs.tasks.navigation`.
 """
 
 from __future__ import annotations
