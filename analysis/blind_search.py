@@ -230,13 +230,12 @@ def episode_arrays(env, seed: int, task: str = "localization", start_margin: int
     ``seed``: from its observed depth image and its fingers' geometry (``free`` kept ``start_margin``
     pixels from every edge, where the env draws its starts), and for navigation the goal's region and
     the start distribution given the goal (``None, None`` for localisation)."""
-    from envs import sim
     from envs.tasks import navigation
     from envs.tasks.localization import touching_moves
 
     obs, info = env.reset(seed=seed)
-    tips = env.finger_geometry["tip_pixels"]
-    threshold = float(sim.height_to_normalised(sim.TIP_HEIGHT - sim.TIP_RADIUS))  # the fingertips' lowest point
+    geometry = env.finger_geometry
+    tips, threshold = geometry["tip_pixels"], geometry["tip_bottom_norm"]  # the fingertips' lowest point
     depth = obs["depth"][0]
     touches, free = touching_moves(depth, tips, threshold), free_starts(depth, tips, threshold)
     if start_margin:
