@@ -32,7 +32,8 @@ def border_share(boundary: str, steps: int, seed: int, num_envs: int = 8) -> tup
     the share whose belief maximum lies on the image border."""
     import envs
 
-    env = envs.make_vec("TactileLocalization-v0", num_envs, belief_boundary=boundary)
+    # the whole-image variant: the border rule matters where starts and prior reach the edges
+    env = envs.make_vec("TactileLocalization-v0", num_envs, belief_boundary=boundary, start_margin=0)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     n_img = obs["belief"].shape[-1]
@@ -75,7 +76,7 @@ def main_args(a: Args) -> dict:
     out: dict = {"command": command_line(), "seed": a.seed, "inside_px": INSIDE, "rules": {}}
     for rule in BOUNDARIES:  # the rules, in the order the transitions define them
         share, n = border_share(rule, a.steps, a.seed)
-        env = envs.make_vec("TactileLocalization-v0", 8, belief_boundary=rule)
+        env = envs.make_vec("TactileLocalization-v0", 8, belief_boundary=rule, start_margin=0)
         policy = ev.RandomBeliefPolicy(4, seed=a.seed, task="localization")
         res = ev.evaluate(policy, env, a.episodes, a.seed, progress=sys.stderr.isatty())
         env.close()

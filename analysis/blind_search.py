@@ -200,11 +200,11 @@ def _beam(touches, free, goal, weights, horizon, width, rank) -> tuple[float, li
     return best[0], actions
 
 
-def start_weights(free: np.ndarray, goal_pixel) -> np.ndarray:
+def start_weights(free: np.ndarray, goal_pixel, margin: int = 0) -> np.ndarray:
     """``(H, W)``: the probability of each start pixel given a navigation goal ``goal_pixel``, up to a
     constant. The env draws the start uniformly on ``free``, then the goal uniformly from
-    ``envs.tasks.navigation.reachable_goals(start)``, a set that depends on the start only through its
-    residues mod 5, so ``P(s | g) ~ free(s) [g in R(s)] / |R(s)|``."""
+    ``envs.tasks.navigation.reachable_goals(start, n, margin)``, a set that depends on the start only
+    through its residues mod 5, so ``P(s | g) ~ free(s) [g in R(s)] / |R(s)|``."""
     from envs.tasks.navigation import reachable_goals
 
     n = free.shape[0]
@@ -213,7 +213,7 @@ def start_weights(free: np.ndarray, goal_pixel) -> np.ndarray:
     per_class = np.zeros((k, k))
     for r0 in range(k):
         for c0 in range(k):
-            reach = reachable_goals((r0, c0), n)
+            reach = reachable_goals((r0, c0), n, margin)
             per_class[r0, c0] = (g in set(reach.tolist())) / len(reach)
     rr, cc = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     return np.where(free, per_class[rr % k, cc % k], 0.0)
@@ -246,7 +246,8 @@ def episode_arrays(env, seed: int, task: str = "localization", start_margin: int
     if task != "navigation":
         return touches, free, None, None
     g = info["goal"][0]
-    return touches, free, goal_region(g, depth.shape[0], navigation.EPSILON), start_weights(free, g)
+    region = goal_region(g, depth.shape[0], navigation.EPSILON)
+    return touches, free, region, start_weights(free, g, start_margin)
 
 
 @dataclasses.dataclass

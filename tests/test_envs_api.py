@@ -40,7 +40,10 @@ def test_observation_and_info(env_id):
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
     assert obs["tactile"].shape == (5, 8, 2) and not obs["tactile"].any()
-    np.testing.assert_allclose(obs["belief"], 1 / 64**2, rtol=1e-5)  # uniform initial belief
+    square = np.zeros((64, 64), bool)
+    square[16:48, 16:48] = True  # the default start square, 16 px inside every edge
+    np.testing.assert_allclose(obs["belief"][square], 1 / 32**2, rtol=1e-5)  # uniform over the square
+    assert not obs["belief"][~square].any()
     assert set(info) >= {"pixel", "estimate", "is_success"}
     obs, reward, term, trunc, info = env.step(EAST)
     assert env.observation_space.contains(obs)
@@ -368,7 +371,9 @@ def test_the_exit_belief_boundary_conditions_the_belief_on_the_hand_being_on_the
     # the 11 rows' probability of the top edge onto row 0
     rows = {}
     for boundary in ("exit", None):
-        env = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", belief_boundary=boundary)
+        env = envs.make_vec(
+            "TactileLocalization-v0", 2, filter="uniform", belief_boundary=boundary, start_margin=0
+        )  # the whole-image variant: the prior reaches the edges
         obs, info = env.reset(seed=11)
         start_rows = info["pixel"][:, 0]
         for _ in range(2):

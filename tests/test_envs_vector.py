@@ -12,6 +12,9 @@ import envs
 from tactile_bayes import HistogramFilter, ShiftTransition, UniformObservation
 
 N = 4
+# the default prior: uniform over the start square, 16 px inside every edge of the 64 x 64 image
+START_PRIOR = np.zeros((64, 64))
+START_PRIOR[16:48, 16:48] = 1 / 32**2
 
 
 def _singles(env_id, n, **kwargs):
@@ -86,7 +89,7 @@ def test_same_step_autoreset():
     assert infos["_final_obs"][done].all()
     for i in done:
         assert infos["final_obs"][i]["belief"].shape == (64, 64)
-        np.testing.assert_allclose(obs["belief"][i], 1 / 64**2, rtol=1e-5)  # already reset
+        np.testing.assert_allclose(obs["belief"][i], START_PRIOR, rtol=1e-5)  # already reset
         assert not obs["tactile"][i].any()
 
 
@@ -103,7 +106,7 @@ def test_disabled_autoreset_and_reset_mask():
         assert rew[i] == 0.0
     pixel_before = infos["pixel"].copy()
     obs2, infos2 = vec.reset(options={"reset_mask": np.array([True, False])})
-    np.testing.assert_allclose(obs2["belief"][0], 1 / 64**2, rtol=1e-5)
+    np.testing.assert_allclose(obs2["belief"][0], START_PRIOR, rtol=1e-5)
     np.testing.assert_array_equal(infos2["pixel"][1], pixel_before[1])
 
 
@@ -115,7 +118,7 @@ def test_partial_filter_reset_leaves_other_rows_bit_identical():
     vec.reset(options={"reset_mask": np.array([False, True, False])})
     after = vec.filter.log_belief
     assert (after[0] == before[0]).all() and (after[2] == before[2]).all()
-    np.testing.assert_allclose(after[1].exp().numpy(), 1 / 64**2, rtol=1e-5)
+    np.testing.assert_allclose(after[1].exp().numpy(), START_PRIOR, rtol=1e-5)
 
 
 def test_vector_env_accepts_a_filter_object_or_factory():

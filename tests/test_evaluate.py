@@ -219,13 +219,14 @@ def test_scripted_drawer_reference_opens_most_drawers_and_random_does_not():
 def test_scripted_localisation_reference_touches_its_way_to_a_localised_belief():
     # the plan reads the truth and crosses objects on purpose, so the filter must localise nearly every
     # episode; a plan that leaves the image, misses the objects or is read before the autoreset falls
-    # towards Random-Belief's ~25 %
-    env = envs.make_vec("TactileLocalization-v0", 4)
+    # towards Random-Belief's ~25 % (on the whole-image variant; from the table's square Random-Belief
+    # already localises about half its episodes, and 16 episodes would not tell the two apart)
+    env = envs.make_vec("TactileLocalization-v0", 4, start_margin=0)
     scripted = ev.evaluate(ScriptedPolicy(env), env, episodes=16, seed=31, progress=False)
     rand = ev.evaluate(ev.RandomBeliefPolicy(4, seed=1), env, episodes=16, seed=31, progress=False)
     env.close()
     assert scripted["success_rate"] >= 0.8 > rand["success_rate"] + 0.3
-    single = gym.make("TactileLocalization-v0")
+    single = gym.make("TactileLocalization-v0", start_margin=0)
     one = ev.evaluate(ScriptedPolicy(single), single, episodes=2, seed=31, progress=False)
     assert one["episodes"] == 2 and one["success_rate"] >= 0.5
 

@@ -42,7 +42,9 @@ def env_actions(env_id: str) -> np.ndarray:
 def run_env(env_id: str) -> dict[str, np.ndarray]:
     import envs
 
-    vec = envs.make_vec(env_id, NUM_ENVS, max_steps=MAX_STEPS, nthread=0)
+    # the reference predates the start-on-the-table default: the tabletop's is the whole-image variant
+    kwargs = {} if env_id == "DrawerOpening-v0" else {"start_margin": 0}
+    vec = envs.make_vec(env_id, NUM_ENVS, max_steps=MAX_STEPS, nthread=0, **kwargs)
     obs, info = vec.reset(seed=SEED)
     beliefs, tactile, rewards, term, trunc, est = (
         [obs["belief"]],

@@ -27,15 +27,72 @@ def test_starts_keep_the_margin_and_the_belief_starts_uniform_over_that_square(e
     assert p.min() < m + 6 and p.max() > n - 1 - m - 6  # the whole square is drawn from, not its middle
 
 
-def test_margin_zero_is_the_default_task_bit_for_bit():
-    a = envs.make_vec("TactileLocalization-v0", 2, filter="uniform")
-    b = envs.make_vec("TactileLocalization-v0", 2, filter="uniform", start_margin=0)
-    oa, ia = a.reset(seed=5)
-    ob, ib = b.reset(seed=5)
-    np.testing.assert_array_equal(ia["pixel"], ib["pixel"])
-    np.testing.assert_array_equal(oa["belief"], ob["belief"])
-    a.close()
-    b.close()
+@pytest.mark.parametrize("env_id", ["TactileLocalization-v0", "TactileNavigation-v0"])
+def test_the_default_starts_on_the_table_16_px_inside_with_the_prior_over_that_square(env_id):
+    from envs.tasks.tabletop import DEFAULT_START_MARGIN
+
+    assert DEFAULT_START_MARGIN == 16
+    m, n = 16, 64
+    inside = np.zeros((n, n), bool)
+    inside[m : n - m, m : n - m] = True
+    env = envs.make_vec(env_id, 8, filter="uniform")
+    pixels = []
+    for seed in range(40):
+        obs, info = env.reset(seed=seed)
+        pixels.append(info["pixel"])
+        b = obs["belief"]
+        assert np.all(b[:, ~inside] == 0.0), "the default prior has mass outside the start square"
+        np.testing.assert_allclose(b[:, inside], 1.0 / inside.sum(), rtol=1e-6)
+    env.close()
+    p = np.concatenate(pixels)  # 320 starts
+    assert p.min() >= m and p.max() <= n - 1 - m
+    assert p.min() < m + 4 and p.max() > n - 1 - m - 4  # the whole square is drawn from, not its middle
+    # every row and column band of 8 holds starts (not exactly a quarter: objects on the table take
+    # pixels, and a start is drawn again where a finger would be inside one)
+    for axis in (0, 1):
+        counts = np.bincount((p[:, axis] - m) // 8, minlength=4)
+        assert counts.min() > 0.05 * len(p), counts
+
+
+def test_margin_zero_is_the_whole_image_variant():
+    env = envs.make_vec("TactileLocalization-v0", 8, filter="uniform", start_margin=0)
+    pixels = []
+    for seed in range(30):
+        obs, info = env.reset(seed=seed)
+        pixels.append(info["pixel"])
+        np.testing.assert_allclose(obs["belief"], 1.0 / 64**2, rtol=1e-6)  # prior over the whole image
+    env.close()
+    p = np.concatenate(pixels)
+    assert p.min() < 8 and p.max() > 55  # starts reach the image's edge bands
+
+
+def test_navigation_goals_lie_in_the_square_and_are_reachable_from_the_start():
+    from envs.tasks.navigation import EPSILON, reachable_goals
+
+    m, n = 16, 64
+    env = envs.make_vec("TactileNavigation-v0", 8, filter="uniform")
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        for start, goal in zip(info["pixel"], info["goal"], strict=True):
+            assert np.all((goal >= m) & (goal <= n - 1 - m)), (start, goal)
+            # reachable without transition noise: within L1 <= EPSILON of the lattice start + 5k
+            offsets = (goal - start) % 5
+            d = np.minimum(offsets, 5 - offsets)
+            assert d.sum() <= EPSILON, (start, goal)
+            assert int(goal[0]) * n + int(goal[1]) in set(reachable_goals(start, n, m).tolist())
+    env.close()
+
+
+def test_reachable_goals_with_a_margin_is_the_whole_image_rule_cut_to_the_square():
+    from envs.tasks.navigation import reachable_goals
+
+    n, m = 64, 16
+    rr, cc = np.divmod(np.arange(n * n), n)
+    inside = (rr >= m) & (rr < n - m) & (cc >= m) & (cc < n - m)
+    for start in [(20, 31), (16, 16), (47, 47), (33, 18)]:
+        whole = reachable_goals(start, n)
+        cut = reachable_goals(start, n, m)
+        np.testing.assert_array_equal(cut, whole[inside[whole]])
 
 
 @pytest.mark.parametrize(("value", "error", "match"), [
@@ -57,3 +114,30 @@ def test_the_agents_refuse_a_margin_on_the_drawer():
     with pytest.raises(ArgumentError, match="--start-margin"):
         pb.check_args(pb.Args(start_margin=40))
     pb.check_args(pb.Args(start_margin=16))
+
+
+@pytest.mark.parametrize("env_id", ["TactileLocalization-v0", "TactileNavigation-v0"])
+def test_known_start_with_exact_motion_keeps_the_belief_on_the_true_pixel(env_id):
+    # the fully observed control: a one-hot prior on the true start, moved by exact shifts and weighted by
+    # an uninformative likelihood, is the true position's one-hot at every step of every episode
+    env = envs.make_vec(env_id, 4, filter="uniform", known_start=True)
+    obs, info = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    checked = 0
+    pending = np.zeros(4, bool)
+    for _ in range(40):
+        b = obs["belief"]
+        r, c = info["pixel"][:, 0], info["pixel"][:, 1]
+        live = ~pending
+        np.testing.assert_allclose(b[live, r[live], c[live]], 1.0, atol=1e-6)
+        np.testing.assert_allclose(b[live].sum(axis=(1, 2)), 1.0, atol=1e-6)
+        checked += live.sum()
+        obs, _, term, trunc, info = env.step(rng.integers(0, 4, 4))
+        pending = term | trunc  # the final observation's pixel may be off the image
+    env.close()
+    assert checked > 60  # localisation ends at its first step: the estimate is already right
+
+
+def test_known_start_must_be_a_bool():
+    with pytest.raises(TypeError, match="known_start: expected a bool"):
+        envs.make_vec("TactileLocalization-v0", 1, filter="uniform", known_start="yes")

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 def walk_task(scene) -> tuple[str, dict]:
     """The task and task arguments of random walks over ``scene``: ``"drawer"`` for walks over drawer
-    fronts (the drawer task), else a tabletop preset or :class:`envs.Scene` (localization's episodes)."""
+    fronts (the drawer task), else a tabletop preset or :class:`envs.Scene` (localization's episodes,
+    started anywhere on the image: ``start_margin=0``, the whole-image variant)."""
     if isinstance(scene, str) and scene == "drawer":
         return "drawer", {}
-    return "localization", {"scene": scene}
+    # Walks cover the whole image, not only the task's start square: the filter must track the hand
+    # wherever it goes before it leaves, and the shipped filter was trained and judged on such walks.
+    return "localization", {"scene": scene, "start_margin": 0}

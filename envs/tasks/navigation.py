@@ -1,7 +1,8 @@
 """``TactileNavigation-v0``: reach a goal pixel by touch, as :mod:`envs.tasks.localization` moves.
 
-The goal is drawn at reset, uniformly over the pixels the hand can reach without transition noise
-(those within ``L1 <= 3`` of the lattice ``start + 5 k``), and is observed as ``"goal"``, a one-hot
+The goal is drawn at reset, uniformly over the pixels of the start square (``start_margin``, see
+:mod:`envs.tasks.tabletop`) that the hand can reach without transition noise (those within ``L1 <= 3``
+of the lattice ``start + 5 k``), and is observed as ``"goal"``, a one-hot
 ``(H, W)`` float32 map (and info ``"goal"``). Reward 1 and ``terminated`` when ``|s - g|_1 <= 3``;
 leaving the image, truncation and the other observations and info as in localization.
 """
@@ -17,16 +18,18 @@ from .tabletop import TabletopTask, pixel_distance
 EPSILON = 3
 
 
-def reachable_goals(start, n: int) -> np.ndarray:
+def reachable_goals(start, n: int, margin: int = 0) -> np.ndarray:
     """Flat indices (row-major, ascending) of the ``n x n`` pixels within ``L1 <= EPSILON`` of the lattice
     ``start + 5 k`` that a hand starting at pixel ``start`` ``(row, col)`` reaches without transition
-    noise: where a goal is drawn."""
+    noise, kept to the square ``margin`` pixels inside every edge: where a goal is drawn."""
     axis = np.arange(n)
     d_row, d_col = (
         np.abs(axis[:, None] - axis[None, int(s) % MOVES_PER_ACTION :: MOVES_PER_ACTION]).min(axis=1)
         for s in start
     )
-    return np.flatnonzero(d_row[:, None] + d_col[None, :] <= EPSILON)
+    near = d_row[:, None] + d_col[None, :] <= EPSILON
+    inside = (axis >= margin) & (axis < n - margin)
+    return np.flatnonzero(near & inside[:, None] & inside[None, :])
 
 
 class NavigationTask(TabletopTask):
@@ -36,7 +39,8 @@ class NavigationTask(TabletopTask):
         # A uniform pixel would be 2 off the reachable lattice in both row and column 4 times in 25, out
         # of reach of any policy.
         n = core.image_size
-        row.goal = np.array(divmod(int(rng.choice(reachable_goals(row.pixel, n))), n), dtype=np.int64)
+        goals = reachable_goals(row.pixel, n, self.start_margin)
+        row.goal = np.array(divmod(int(rng.choice(goals)), n), dtype=np.int64)
 
     def outcome(self, row) -> tuple[float, bool]:
         success = self.is_success(row)

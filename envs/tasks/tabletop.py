@@ -5,10 +5,18 @@ top-down depth image of the table (taken once, before any touch) and the touches
 fingers are all it has. The state is the hand's pixel; the prior is uniform over the image. Every
 episode draws its scene (``scene=`` a preset, resampled per episode, or a fixed :class:`envs.Scene`), its
 depth noise and a start pixel with both fingers in free space, from streams spawned off the episode's
-seed. ``start_margin=k`` (default 0) draws the start at least ``k`` pixels from every image edge, and
-the belief then starts uniform over that central square: the task with a table that reaches beyond
-the image, where a hand can move blind for a while before it leaves. The tasks differ only in their
-goal and success: see :mod:`envs.tasks.localization` and :mod:`envs.tasks.navigation`.
+seed. ``start_margin=k`` draws the start uniformly over the pixels at least ``k`` from every image
+edge, and the belief starts uniform over that same central square: the state space the agent is told
+about is the table. The default is :data:`DEFAULT_START_MARGIN` (16): the paper's gripper "is positioned
+over a table" that the image sees beyond, and only starts away from the edges let any agent reach the
+paper's success rates (``analysis.blind_search``: the best blind action sequence touches an object
+before leaving from 63 / 77 / 74 % of whole-image starts, 99-100 % at 16). ``start_margin=0`` is the
+whole-image variant (start and prior anywhere on the image). Leaving the image ends the episode either
+way. ``known_start=True`` is a diagnostic, not the paper's task: the prior is the one-hot of the true
+start pixel, so with exact motion (no transition noise) and ``filter="uniform"`` the belief is the true
+position's one-hot at every step (the fully observed control), and with a learned filter the belief
+starts localised. The tasks differ only in their goal and success: see :mod:`envs.tasks.localization` and
+:mod:`envs.tasks.navigation`.
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ from ..sim import tabletop as sim
 from ..sim.placement import PrimitivePlacer
 
 MAX_START_TRIES = 1000
+DEFAULT_START_MARGIN = 16
+"""Pixels between the image edges and the square where episodes start (the table): see the module."""
 
 
 class TabletopTask(Task):
@@ -34,15 +44,17 @@ class TabletopTask(Task):
 
     presets = PRESETS
 
-    def __init__(self, scene="uncluttered", start_margin: int = 0):
+    def __init__(self, scene="uncluttered", start_margin: int = DEFAULT_START_MARGIN, known_start: bool = False):
         self.scene_arg = check_scene_arg(scene)
         self.start_margin = start_margin
+        if not isinstance(known_start, bool | np.bool_):
+            raise TypeError(f"known_start: expected a bool, got {type(known_start).__name__} {known_start!r}")
+        self.known_start = bool(known_start)
 
     def configure(self, core: Core) -> None:
         n = core.image_size
-        # A start this far from every edge (0: anywhere, the default and the shipped policies' setting)
-        # can move that far blind before it may leave the image, which is what caps how often any agent
-        # finds an object (analysis.blind_search; REPRODUCTION.md has the shares per margin).
+        # A start this far from every edge can move that far blind before it may leave the image, which
+        # is what caps how often any agent finds an object (analysis.blind_search).
         self.start_margin = check_int(self.start_margin, "start_margin", 0, (n - 1) // 2)
         self._start_prior = None
         if self.start_margin:
@@ -146,6 +158,9 @@ class TabletopTask(Task):
             )
         row.pixel = start.astype(np.int64)
         row.prior = self._start_prior
+        if self.known_start:
+            row.prior = np.zeros((n, n))
+            row.prior[start[0], start[1]] = 1.0
         row.state = sim.get_state(m, d, lay)
         self.place_goal(core, row, place_rng)
 

@@ -32,6 +32,9 @@ MAX_STEPS = {"TactileLocalization-v0": 10, "TactileNavigation-v0": 10, "DrawerOp
 HASHED = ("depth", "belief")  # leaves stored as digests (and in full at FULL_EVERY steps)
 FULL_EVERY = 7
 WALK_SCENES = ("uncluttered", "drawer")
+# The recording predates the start-on-the-table default: its tabletop episodes are the whole-image
+# variant, which start_margin=0 keeps bit for bit.
+TASK_KWARGS = {"TactileLocalization-v0": {"start_margin": 0}, "TactileNavigation-v0": {"start_margin": 0}}
 
 
 def digest(a: np.ndarray) -> str:
@@ -110,7 +113,9 @@ def single_run(env_id: str, filt) -> dict[str, np.ndarray]:
 
     name = f"single/{env_id}/{filt or 'default'}"
     rec = Recorder(name)
-    env = gym.make(env_id, filter=filt, max_steps=MAX_STEPS[env_id], disable_env_checker=True)
+    env = gym.make(
+        env_id, filter=filt, max_steps=MAX_STEPS[env_id], disable_env_checker=True, **TASK_KWARGS.get(env_id, {})
+    )
     acts = action_stream(env_id, 1 if filt is None else 2, (SINGLE_EPISODES, MAX_STEPS[env_id]))
     for ep in range(SINGLE_EPISODES):
         obs, info = env.reset(seed=100 + ep)
@@ -138,7 +143,8 @@ def vector_run(env_id: str, mode: str, filt=None) -> dict[str, np.ndarray]:
     name = f"vector/{env_id}/{mode}/{filt or 'default'}"
     rec = Recorder(name)
     vec = envs.make_vec(
-        env_id, NUM_ENVS, autoreset_mode=mode, filter=filt, max_steps=MAX_STEPS[env_id], nthread=0
+        env_id, NUM_ENVS, autoreset_mode=mode, filter=filt, max_steps=MAX_STEPS[env_id], nthread=0,
+        **TASK_KWARGS.get(env_id, {}),
     )
     acts = action_stream(env_id, 10 + MODES.index(mode), (VECTOR_STEPS, NUM_ENVS))
     obs, info = vec.reset(seed=200)
