@@ -1,7 +1,7 @@
 """What the belief's boundary rule does to a localisation episode: the ``"stay"`` and ``"exit"`` rules
 of ``envs``' ``belief_boundary``, side by side on the same random-action episodes.
 
-    python -m analysis.belief_boundary --episodes 2000 --json results/belief_boundary.json
+    python -m analysis.belief_boundary --episodes 2000 --json results/belief_boundary/random_actions.json
 
 Under ``"stay"`` (the shipped filter's rule) a pixel move that would leave the image keeps its
 probability on the edge, so after a few moves towards an edge the probability of every start that would

@@ -1,8 +1,8 @@
 """Every speed figure of the package, measured in one run on this machine: ``python -m analysis.bench``.
 
-    python -m analysis.bench --json results/bench.json --markdown BENCHMARKS.md
+    python -m analysis.bench --json results/bench/bench.json --markdown BENCHMARKS.md
     python -m analysis.bench --quick --json /tmp/bench.json          # under 2 minutes
-    python -m analysis.bench --render results/bench.json --markdown BENCHMARKS.md   # tables only
+    python -m analysis.bench --render results/bench/bench.json --markdown BENCHMARKS.md   # tables only
     python -m analysis.bench --particle-only --json /tmp/particle.json   # the particle filter only
 
 Measured (each figure the median of ``--repeats`` timed repeats):

@@ -1,6 +1,6 @@
 """PPO throughput: PPO-Belief (``agents/ppo_belief.py``) against Stable-Baselines3 PPO, side by side.
 
-    python -m analysis.bench_ppo --json results/bench_ppo.json      # about 4 minutes
+    python -m analysis.bench_ppo --json results/bench/bench_ppo.json      # about 4 minutes
     python -m analysis.bench_ppo --quick                             # under a minute
 
 Both train on the same vector env (``envs.make_vec``), with the same network and the same

@@ -1,6 +1,6 @@
 """Run the same random walks through every filter and compare them.
 
-    python -m analysis.filter_eval --scene uncluttered --episodes 200 --json results/filters_uncluttered.json
+    python -m analysis.filter_eval --scene uncluttered --episodes 200 --json results/filters/filters_uncluttered.json
 
 Each episode is a random walk of 32 actions = 160 one-pixel moves (:mod:`analysis.walks`; random
 actions that keep the gripper on the table), recorded once and replayed through every filter, so all

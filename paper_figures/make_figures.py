@@ -5,7 +5,7 @@
 * ``belief_sequence.png`` — the paper's Fig. 4: the shipped learned filter's belief over the depth image
   collapsing as contacts accumulate, on one recorded walk of ``TactileLocalization-v0``'s simulator.
 * ``filter_success_curves.png`` — success (MAP within L1 <= 1) after each action, every filter, every
-  scene, from ``results/filters_<scene>.json`` (written by ``analysis.filter_eval``).
+  scene, from ``results/filters/filters_<scene>.json`` (written by ``analysis.filter_eval``).
 * ``filter_results.md`` — the results table of those files.
 * ``training_curves.png`` — training / validation NLL of the learned models from their TensorBoard logs
   under ``results/training/<model>/tb`` (skipped when the logs are absent).
@@ -37,8 +37,8 @@ COLORS = {
 
 @dataclasses.dataclass
 class Args:
-    results: Path = ROOT / "results"
-    """directory with filters_<scene>.json"""
+    results: Path = ROOT / "results" / "filters"
+    """directory with filters_<scene>.json and oracle_<scene>.json"""
     runs: Path = ROOT / "results" / "training"
     """directory with <model>/tb TensorBoard logs (copied from runs/<model>/tb after training)"""
     out: Path = HERE

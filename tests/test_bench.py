@@ -111,7 +111,7 @@ def test_markdown_renders_from_the_json_with_the_command(report):
         (["--presets", "kitchen"], "--presets: unknown ['kitchen']"),
         (["--repeats", "0"], "--repeats: expected an integer >= 1, got 0"),
         (["--seconds", "nan"], "--seconds: expected a positive number, got nan"),
-        (["--render", "results/bench.json"], "--render needs --markdown"),
+        (["--render", "results/bench/bench.json"], "--render needs --markdown"),
         (["--particle-only", "--markdown", "B.md"], "--particle-only writes only --json"),
         (["--particle-only", "--sb3"], "--particle-only measures nothing else"),
     ],

@@ -1,7 +1,7 @@
 """The filter the environments use by default localises.
 
-The first walks of the committed evaluation (``results/filters_uncluttered.json``: same scene, seed and
-length; walks are reproducible from their seed) are replayed through the default filter of
+The first walks of the committed evaluation (``results/filters/filters_uncluttered.json``: same scene,
+seed and length; walks are reproducible from their seed) are replayed through the default filter of
 ``TactileLocalization-v0`` exactly as the environment builds it. Against the uniform belief's NLL of
 ``log(64 * 64)`` it must win by a wide margin, and its success rate must be within a binomial tolerance
 of the committed one, so a damaged weights file, a wrong default or a broken likelihood is caught.
@@ -22,7 +22,7 @@ import envs
 from analysis.walks import generate_walks
 from tactile_bayes import metrics
 
-RESULTS = Path(__file__).resolve().parents[1] / "results" / "filters_uncluttered.json"
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "filters" / "filters_uncluttered.json"
 WALKS = 50
 NLL_MARGIN = 2.0  # nats below the uniform belief's log(4096) = 8.32; the committed mean is 4.37
 
