@@ -22,6 +22,12 @@ Writes into ``paper_figures/``:
   ``results/experiments/belief-boundary-exit/s<seed>/eval_<scene>.json``), with the paired differences.
 * ``SUMMARY.md``: what was found, the paper's claimed orderings checked against our standard errors.
 
+and ``RESULTS.md`` at the top of the repository (``--results-md``): the findings that matter, the
+localisation results with starts 16 px inside the image (``results/experiments/start-margin-16/``), the
+blind-search bound of both start variants (``results/blind_search/``), the contact summary
+(``results/contact/``), the tables above and the filters on random walks (``results/filters/``), every
+number read from those JSONs.
+
 Where a cell holds several training seeds, ours is the mean of the seeds' means and its standard
 error ``sqrt(sum se_i^2) / k`` (the episodes' sampling error of that mean for these k policies).
 Policies trained by the sweep are preferred; the shipped ones are used where no seed was trained.
@@ -32,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import math
+import os
 import shlex
 import sys
 import warnings
@@ -95,6 +102,8 @@ PAPER_NOISE = {
     ("localization", "on", 0.05): (94.38, 0.23), ("navigation", "on", 0.05): (86.78, 0.33),
 }  # fmt: skip
 NOT_LEGIBLE = "not legible in the paper"
+WHOLE = "whole image"  # the tables' variant: starts anywhere on the image (start_margin=0)
+MARGIN = 16  # the start-margin experiment's margin, the tabletop tasks' default
 
 
 # The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table, with the
@@ -137,14 +146,19 @@ def load_evals(results: Path) -> list[dict]:
 
 def cell(evals, agent, task, scene="uncluttered", tn=0.0, on=0.0, key="mean_reward"):
     """``(mean, se, n_episodes, k_policies)`` of one table cell, or None when nothing was run."""
-    se_key = {"mean_reward": "reward_se", "mean_length": "length_se", "success_rate": None}[key]
     rows = [
         e for e in evals
         if (e["agent"], e["task"], e["scene"]) == (agent, task, scene)
         and math.isclose(e["transition_noise"], tn) and math.isclose(e["observation_noise"], on)
     ]  # fmt: skip
     seeded = [e for e in rows if e["policy"][1:].isdigit()]  # s<seed>: trained by the sweep
-    rows = seeded or rows
+    return combine(seeded or rows, key)
+
+
+def combine(rows: list[dict], key: str = "mean_reward"):
+    """``(mean, se, n_episodes, k_policies)`` of several evaluations of one cell (the mean of their means),
+    or None for no evaluation."""
+    se_key = {"mean_reward": "reward_se", "mean_length": "length_se", "success_rate": None}[key]
     if not rows:
         return None
     means = [float(e[key]) for e in rows]
@@ -206,7 +220,8 @@ def reward_table(evals, task: str, title: str, labels=AGENT_LABELS) -> str:
 
 
 def table1(evals) -> str:
-    return reward_table(evals, "localization", "Table I: active localisation", LOCALIZATION_LABELS) + (
+    title = f"Table I: active localisation, {WHOLE}"
+    return reward_table(evals, "localization", title, LOCALIZATION_LABELS) + (
         "\nScripted is a reference, not one of the paper's agents: it reads its true start pixel and the "
         "scene, and plays a plan that sweeps the fingertips across the objects, east-west then north-south "
         "(`agents/scripted.py`). Success is still the belief filter's, so the row is how well the filter "
@@ -216,7 +231,7 @@ def table1(evals) -> str:
 
 
 def table2(evals) -> str:
-    text = reward_table(evals, "navigation", "Table II: navigation", NAVIGATION_LABELS)
+    text = reward_table(evals, "navigation", f"Table II: navigation, {WHOLE}", NAVIGATION_LABELS)
     text += (
         "\nGreedy-Belief is a reference, not one of the paper's agents: at each step it takes the belief's "
         "argmax as the hand's position and moves straight towards the goal (`agents/greedy_belief.py`).\n"
@@ -251,7 +266,7 @@ def table3(evals) -> str:
                 row += [fmt(paper) if paper else NOT_LEGIBLE, fmt_ours(ours)]
             rows.append(row)
     return (
-        "# Table III: PPO-Belief under noise\n\n"
+        f"# Table III: PPO-Belief under noise, {WHOLE}\n\n"
         "Mean episodic reward x 100 ± standard error on uncluttered scenes. The policy and the filter were "
         "trained without noise and only evaluated under it: the table measures robustness to noise the "
         "agent never saw.\n\n" + md_table(header, rows)
@@ -372,6 +387,248 @@ def belief_gap(evals, other: str, task: str, scene: str = "uncluttered") -> tupl
     if b is None or o is None or b[1] is None or o[1] is None:
         return None
     return b[0] - o[0], math.hypot(b[1], o[1])
+
+
+# ---------------------------------------------------------------------------------------------------
+# RESULTS.md: the tables beside the paper's, both start variants, and the findings they support
+
+MARGIN_LABELS = {
+    "ppo-belief": f"PPO-Belief, trained with start margin {MARGIN}",
+    "ppo-gru": f"PPO-GRU, trained with start margin {MARGIN}",
+    "shipped-ppo-belief": f"PPO-Belief, shipped (trained on the {WHOLE})",
+    "random-belief": "Random-Belief",
+    "scripted": "Scripted (knows its position, touches on purpose)",
+}
+
+
+def load_margin_evals(root: Path) -> dict[str, list[dict]]:
+    """``{row: [evaluation, ...]}`` of the start-margin experiment under ``root``: its trained agents'
+    evaluations (``<agent>/s<seed>/eval_<scene>.json``, row ``<agent>``) and its baselines
+    (``baselines/<row>-localization-<scene>.json``, e.g. row ``shipped-ppo-belief``)."""
+    out: dict[str, list[dict]] = {}
+    trained = [(p.parts[-3], p) for p in sorted(Path(root).glob("*/s*/eval_*.json"))]
+    baselines = [(p.name.split("-localization-")[0], p) for p in sorted(Path(root).glob("baselines/*.json"))]
+    for row, p in trained + baselines:
+        data = sweep.load_json(p)
+        if data is not None and "mean_reward" in data:
+            out.setdefault(row, []).append(data)
+    return out
+
+
+def margin_cell(margin_evals: dict[str, list[dict]], row: str, scene: str):
+    return combine([e for e in margin_evals.get(row, []) if e["scene"] == scene])
+
+
+def table_margin(margin_evals: dict[str, list[dict]]) -> str:
+    header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
+    rows = []
+    for row, label in MARGIN_LABELS.items():
+        paper = PAPER_REWARD.get(("localization", row), {})
+        cells = [label]
+        for s in SCENES:
+            cells += [fmt(paper.get(s)) if paper else "—", fmt_ours(margin_cell(margin_evals, row, s))]
+        rows.append(cells)
+    return (
+        f"Mean episodic reward x 100 ± standard error, localisation, starts and the initial belief uniform over "
+        f"the pixels at least {MARGIN} px from every image edge; trained on uncluttered scenes only. The "
+        "paper's column is its own task's.\n\n" + md_table(header, rows)
+    )
+
+
+def load_blind(root: Path) -> dict[tuple[str, int, str], dict]:
+    """``{(task, start_margin, scene): best_share etc.}`` of ``analysis.blind_search``'s JSONs in ``root``."""
+    out = {}
+    for p in sorted(Path(root).glob("*.json")):
+        data = sweep.load_json(p)
+        if data is not None and "best_share" in data:
+            out[(data["task"], int(data.get("start_margin") or 0), data["scene"])] = data
+    return out
+
+
+def pct(share: dict, se: bool = True) -> str:
+    return f"{100 * share['mean']:.1f}" + (f" ± {100 * share['se']:.1f}" if se else "")
+
+
+def starts_label(margin: int) -> str:
+    return f"the {WHOLE} (start margin 0)" if margin == 0 else f"start margin {margin}"
+
+
+def table_blind(blind: dict) -> str:
+    keys = sorted({(task, m) for task, m, _ in blind}, key=lambda k: (k[0] != "localization", k[1]))
+    rows = []
+    for task, m in keys:
+        row = [f"{task}, {starts_label(m)}"]
+        for s in SCENES:
+            d = blind.get((task, m, s))
+            row.append(
+                "not run" if d is None else f"{pct(d['best_share'])} ({pct(d['random_share'], False)})"
+            )
+        rows.append(row)
+    return (
+        "Share (%) of start pixels from which the best blind action sequence (beam search, "
+        "`python -m analysis.blind_search`) touches an object before the hand leaves the image (navigation: or "
+        "reaches the goal), ± s.e. over scenes; in brackets, random sequences. Until its first touch an agent "
+        "gets the same inputs from every start, so this bounds how often any agent touches.\n\n"
+        + md_table(["task, starts", *SCENES], rows)
+    )
+
+
+def load_contact(root: Path) -> dict[str, dict]:
+    """``{row: evaluation}`` of ``results/contact/<row>-localization-uncluttered.json``."""
+    out = {}
+    for p in sorted(Path(root).glob("*-localization-uncluttered.json")):
+        data = sweep.load_json(p)
+        if data is not None and "contact" in data:
+            out[p.name.removesuffix("-localization-uncluttered.json")] = data
+    return out
+
+
+def table_contact(contact: dict[str, dict]) -> str:
+    rows = []
+    for row, e in contact.items():
+        c = e["contact"]
+        # None where no episode touched (or none stayed untouched)
+        touched, untouched = c.get("ends_if_touched") or {}, c.get("ends_if_untouched") or {}
+        rows.append([row, f"{e['episodes']:,}", f"{e['success_rate']:.3f}", f"{c['share_touched']:.3f}",
+                     *(f"{d[k]:.3f}" if k in d else "—" for d, k in ((touched, "success"),
+                       (untouched, "success"), (untouched, "failure")))])  # fmt: skip
+    header = ["agent", "episodes", "success", "touched", "success if touched", "success if never touched",
+              "left the image if never touched"]  # fmt: skip
+    return (
+        f"Localisation, uncluttered scenes, the {WHOLE}, the shipped policies (`ppo-belief-exit-s1`: the "
+        '"exit" boundary experiment\'s seed 1): whether the hand touched anything (`contact` of '
+        "`analysis.evaluate`'s JSON).\n\n" + md_table(header, rows)
+    )
+
+
+def load_filters(root: Path) -> dict[str, dict]:
+    """``{scene: analysis.filter_eval JSON}`` of ``root/filters_<scene>.json``."""
+    return {s: d for s in SCENES if (d := sweep.load_json(Path(root) / f"filters_{s}.json")) is not None}
+
+
+def table_filters(filters: dict[str, dict]) -> str:
+    names = list(dict.fromkeys(n for d in filters.values() for n in d["filters"]))
+    rows = []
+    for n in names:
+        row = [n]
+        for s in filters:
+            r = filters[s]["filters"].get(n)
+            row.append("—" if r is None else f"{r['success']:.3f} / {r['nll']:.2f}")
+        rows.append(row)
+    episodes = ", ".join(f"{s} {d['episodes']}" for s, d in filters.items())
+    return (
+        f"Random walks of 32 actions (160 pixel moves; {episodes} walks): success (MAP within 1 px of the "
+        "truth after the last move) / NLL of the true pixel in nats (uniform: 8.32). `learned-factorized` is "
+        "the shipped `tabletop` filter.\n\n"
+        + md_table(["filter", *(f"{s} success / NLL" for s in filters)], rows)
+    )
+
+
+def demote(text: str) -> str:
+    """A generated table's Markdown with its headings one level down, to sit inside RESULTS.md."""
+    return "\n".join("#" + ln if ln.startswith("#") else ln for ln in text.splitlines()) + "\n"
+
+
+def findings(evals, margin_evals, blind, contact) -> list[str]:
+    """The few findings that matter, each number read from the data; a finding whose data is missing is
+    left out."""
+    out = []
+    loc = {m: [blind.get(("localization", m, s)) for s in SCENES] for m in (0, MARGIN)}
+    if all(loc[0]) and all(loc[MARGIN]):
+        out.append(
+            "- **The start decides the bound.** The best blind action sequence touches before leaving from "
+            + " / ".join(pct(d["best_share"], False) for d in loc[0])
+            + " % of start pixels (uncluttered / cluttered / mesh) with starts over the whole image, against "
+            + " / ".join(pct(d["best_share"], False) for d in loc[MARGIN])
+            + f" % with starts {MARGIN} px inside the image. Episodes that never touch rarely succeed, so on "
+            "the whole image no agent can reach the paper's 95 % localisation, whatever its training."
+        )
+    belief = [margin_cell(margin_evals, "ppo-belief", s) for s in SCENES]
+    if all(belief):
+        paper = PAPER_REWARD[("localization", "ppo-belief")]
+        text = (
+            f"- **Starting on the table, PPO-Belief comes close to the paper.** With start margin {MARGIN}, "
+            "PPO-Belief trained there scores "
+            + " / ".join(f"{c[0]:.2f}" for c in belief)
+            + " (paper: "
+            + " / ".join(f"{paper[s][0]:.2f}" for s in SCENES)
+            + ")"
+        )
+        gru, rnd = margin_cell(margin_evals, "ppo-gru", "uncluttered"), margin_cell(margin_evals, "random-belief",
+                                                                                    "uncluttered")  # fmt: skip
+        if gru is not None:
+            d, se = belief[0][0] - gru[0], math.hypot(belief[0][1], gru[1])
+            text += f"; PPO-Belief − PPO-GRU = {d:+.2f} ± {se:.2f} on uncluttered scenes"
+        if rnd is not None:
+            d, se = belief[0][0] - rnd[0], math.hypot(belief[0][1], rnd[1])
+            text += f", PPO-Belief − Random-Belief = {d:+.2f} ± {se:.2f}"
+        out.append(text + ".")
+    whole = [cell(evals, "ppo-belief", "localization", s) for s in SCENES]
+    if all(whole) and "ppo-belief" in contact:
+        c = contact["ppo-belief"]["contact"]
+        out.append(
+            "- **On the whole image our agents stay far below the paper.** PPO-Belief localises in "
+            + " / ".join(f"{w[0]:.2f}" for w in whole)
+            + f" (Table I); the shipped policy touches anything in {100 * c['share_touched']:.1f} % of "
+            f"uncluttered episodes, localises {100 * c['ends_if_touched']['success']:.1f} % of those and "
+            f"{100 * c['ends_if_untouched']['success']:.1f} % of the others."
+        )
+    scripted = [cell(evals, "scripted", "localization", s) for s in SCENES]
+    if all(scripted):
+        out.append(
+            "- **The filter is not the limit.** The scripted reference that knows its start and sweeps the "
+            "fingertips across the objects gets the filter's argmax within 1 px in "
+            + " / ".join(f"{c[0]:.2f}" for c in scripted)
+            + " % of episodes."
+        )
+    drawer = {a: cell(evals, a, "drawer", key="success_rate") for a in ("ppo-belief", "scripted")}
+    if all(drawer.values()):
+        out.append(
+            f"- **The drawer learns.** PPO-Belief opens {drawer['ppo-belief'][0]:.3f} of drawers after its "
+            f"training, against {drawer['scripted'][0]:.3f} for the scripted reference that knows the "
+            "displacement."
+        )
+    return out
+
+
+def results_md_text(evals, tables: dict[str, str], root: Path, experiments: Path, figures_link: str) -> str:
+    """RESULTS.md's text, from the same data as ``paper_figures/*.md`` and the JSONs under ``root``
+    (``blind_search/``, ``contact/``, ``filters/``) and ``experiments`` (``start-margin-<MARGIN>/``)."""
+    margin_evals = load_margin_evals(Path(experiments) / f"start-margin-{MARGIN}")
+    blind = load_blind(Path(root) / "blind_search")
+    contact = load_contact(Path(root) / "contact")
+    filters = load_filters(Path(root) / "filters")
+    link = (figures_link.rstrip("/") + "/") if figures_link not in ("", ".") else ""
+    parts = [
+        "# Results",
+        "",
+        f"Generated by `python paper_figures/make_all.py` from the committed JSONs under `{shown_path(root)}/` "
+        "(`results/README.md` indexes them); do not edit by hand. Every agent was trained on uncluttered "
+        "scenes only, on 2 CPU cores, at the budgets of REPRODUCTION.md. The tabletop tasks start the hand "
+        f"uniformly over the pixels at least {MARGIN} px from every image edge by default (`start_margin="
+        f"{MARGIN}`); `start_margin=0`, the {WHOLE}, is the variant of Tables I-III, where most of the "
+        "runs so far were made.",
+        "",
+        "## Findings",
+        "",
+        *(findings(evals, margin_evals, blind, contact) or ["No results yet."]),
+        "",
+        f"## Localisation with start margin {MARGIN} (the default)",
+        "",
+        table_margin(margin_evals) if margin_evals else "Not run.\n",
+        "## The blind-search bound, both variants",
+        "",
+        table_blind(blind) if blind else "Not run.\n",
+        f"## Where localisation episodes are lost, {WHOLE}",
+        "",
+        table_contact(contact) if contact else "Not run.\n",
+    ]
+    for name in ("table1.md", "table2.md", "table3.md", "table_drawer.md", "table_boundary.md"):
+        parts += [demote(tables[name]), f"(`{link}{name}`)", ""]
+    parts += ["## The filters on random walks", "", table_filters(filters) if filters else "Not run.\n"]
+    parts += [f"The paper's orderings checked at 2 standard errors, the IQM over seeds and the figures: "
+              f"`{link}SUMMARY.md`.", ""]  # fmt: skip
+    return "\n".join(parts)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -603,27 +860,40 @@ def shown_path(path: Path) -> str:  # relative to the repository, so a fresh clo
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
-def make_all(
-    results: Path, out: Path, extra_runs=(), fig4_given: dict | None = None, experiments: Path | None = None
-) -> dict:
-    from analysis.evaluate import load_policy
-
-    out.mkdir(parents=True, exist_ok=True)
-    evals = load_evals(results)
-    tables = {
+def build_tables(evals, experiments: Path) -> dict[str, str]:
+    """``{file name: text}`` of the tables of ``paper_figures/``."""
+    return {
         "table1.md": table1(evals),
         "table2.md": table2(evals),
         "table3.md": table3(evals),
         "table_drawer.md": table_drawer(evals),
-        "table_boundary.md": table_boundary(
-            evals,
-            load_boundary_evals(
-                experiments if experiments is not None else Path(results).parent / "experiments"
-            ),
-        ),
+        "table_boundary.md": table_boundary(evals, load_boundary_evals(experiments)),
     }
+
+
+def make_all(
+    results: Path,
+    out: Path,
+    extra_runs=(),
+    fig4_given: dict | None = None,
+    experiments: Path | None = None,
+    results_md: Path | None = None,
+) -> dict:
+    """Write every table, figure and SUMMARY.md into ``out``, and RESULTS.md to ``results_md`` (default
+    ``out/RESULTS.md``). ``results`` is the sweep's tree; its parent holds ``experiments/`` (unless given),
+    ``blind_search/``, ``contact/`` and ``filters/``."""
+    from analysis.evaluate import load_policy
+
+    out.mkdir(parents=True, exist_ok=True)
+    root = Path(results).parent
+    experiments = experiments if experiments is not None else root / "experiments"
+    results_md = Path(results_md) if results_md is not None else out / "RESULTS.md"
+    evals = load_evals(results)
+    tables = build_tables(evals, experiments)
     for name, text in tables.items():
         write_text_atomic(out / name, text)
+    link = Path(os.path.relpath(out.absolute(), results_md.absolute().parent)).as_posix()
+    write_text_atomic(results_md, results_md_text(evals, tables, root, experiments, link))
     curves = load_curves(results, extra_runs)
     iqm = iqm_estimates(evals)
     random_success = {
@@ -697,6 +967,8 @@ class Args:
     """PPO-Belief policy for Fig. 4's localisation episode (name or path); None: shipped or swept"""
     fig4_navigation: str | None = None
     """PPO-Belief policy for Fig. 4's navigation episode (name or path); None: shipped or swept"""
+    results_md: Path = ROOT / "RESULTS.md"
+    """where RESULTS.md (the tables, both start variants and the findings) is written"""
 
 
 def make_all_command(a: Args) -> dict:
@@ -706,7 +978,8 @@ def make_all_command(a: Args) -> dict:
         for plan in PLAN:
             sweep.main([*plan, "--results", str(a.results), *shlex.split(a.sweep_args)])
     res = make_all(Path(a.results).resolve(), Path(a.out), a.extra_runs,
-                   {"localization": a.fig4_localization, "navigation": a.fig4_navigation})  # fmt: skip
+                   {"localization": a.fig4_localization, "navigation": a.fig4_navigation},
+                   results_md=a.results_md)  # fmt: skip
     print(f"make_all: {res['evals']} evaluations, {res['curves']} curves -> {a.out}")
     return res
 

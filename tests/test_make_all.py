@@ -130,8 +130,8 @@ def test_make_all_writes_every_output_deterministically(tmp_path):
         torch.manual_seed(0)
         given[task] = str(ppo_belief.export_policy(ppo_belief.build_agent(config), config, tmp_path / task))
     res = mk.make_all(results, out, fig4_given=given)
-    names = ["table1.md", "table2.md", "table3.md", "table_drawer.md", "SUMMARY.md", "fig3_training.png",
-             "fig4_belief_sequence.png"]  # fmt: skip
+    names = ["table1.md", "table2.md", "table3.md", "table_drawer.md", "SUMMARY.md", "RESULTS.md",
+             "fig3_training.png", "fig4_belief_sequence.png"]  # fmt: skip
     assert all((out / n).is_file() for n in names)
     lengths = res["tables"]["table2.md"].split("## Mean episode length")[1]
     assert table_row(lengths, "PPO-Belief")[-2:] == ["10.41", "11.50 ± 0.25 (n=100)"]
@@ -163,3 +163,68 @@ def test_boundary_table_pairs_each_exit_seed_with_the_same_seed_under_stay(tmp_p
     assert table_row(text, "mean")[3] == "+1.75 over 2 seeds"
     res = mk.make_all(results, tmp_path / "figs", experiments=experiments)
     assert (tmp_path / "figs" / "table_boundary.md").read_text() == text == res["tables"]["table_boundary.md"]
+
+
+def write_json(path: Path, data: dict) -> dict:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    evaluate.write_json_atomic(path, data)
+    return data
+
+
+def test_results_md_holds_both_start_variants_from_their_jsons(tmp_path):
+    root = tmp_path / "results"
+    results, experiments, out = root / "sweep", root / "experiments", tmp_path / "figs"
+    write_eval(results, "ppo-belief", "localization", "s1", mean_reward=35.25, reward_se=0.5)
+    margin = experiments / f"start-margin-{mk.MARGIN}"
+    ev = {"task": "localization", "episodes": 1000, "reward_se": 0.25, "start_margin": mk.MARGIN}
+    for scene, belief, gru in (("uncluttered", 88.5, 87.0), ("cluttered", 94.0, 93.0), ("mesh", 87.0, 89.0)):
+        write_json(margin / "ppo-belief" / "s1" / f"eval_{scene}.json",
+                   {**ev, "agent": "ppo-belief", "scene": scene, "mean_reward": belief})  # fmt: skip
+        write_json(margin / "ppo-gru" / "s1" / f"eval_{scene}.json",
+                   {**ev, "agent": "ppo-gru", "scene": scene, "mean_reward": gru})  # fmt: skip
+    write_json(margin / "baselines" / "shipped-ppo-belief-localization-uncluttered.json",
+               {**ev, "agent": "ppo-belief", "scene": "uncluttered", "mean_reward": 60.0})  # fmt: skip
+    for scene, whole, inside in (
+        ("uncluttered", 0.634, 0.991),
+        ("cluttered", 0.769, 1.0),
+        ("mesh", 0.736, 1.0),
+    ):
+        for m, share, name in ((None, whole, scene), (mk.MARGIN, inside, f"{scene}_margin{mk.MARGIN}")):
+            data = {"task": "localization", "scene": scene, "best_share": {"mean": share, "se": 0.005},
+                    "random_share": {"mean": share / 2, "se": 0.01}}  # fmt: skip
+            write_json(root / "blind_search" / f"localization_{name}.json",
+                       data if m is None else {**data, "start_margin": m})  # fmt: skip
+    res = mk.make_all(results, out, results_md=root.parent / "RESULTS.md")
+    text = (root.parent / "RESULTS.md").read_text()
+    margin_table = text.split(f"## Localisation with start margin {mk.MARGIN}")[1]
+    assert table_row(margin_table, mk.MARGIN_LABELS["ppo-belief"])[1:3] == [
+        "95.13 ± 0.21",
+        "88.50 ± 0.25 (n=1000)",
+    ]
+    assert table_row(margin_table, mk.MARGIN_LABELS["ppo-gru"])[6] == "89.00 ± 0.25 (n=1000)"
+    assert table_row(margin_table, mk.MARGIN_LABELS["shipped-ppo-belief"])[1:4] == [
+        "—",
+        "60.00 ± 0.25 (n=1000)",
+        "—",
+    ]
+    assert table_row(margin_table, mk.MARGIN_LABELS["random-belief"])[2] == "not run"
+    blind = text.split("## The blind-search bound")[1]
+    assert table_row(blind, "localization, the whole image (start margin 0)")[1:] == [
+        "63.4 ± 0.5 (31.7)", "76.9 ± 0.5 (38.5)", "73.6 ± 0.5 (36.8)"]  # fmt: skip
+    assert table_row(blind, f"localization, start margin {mk.MARGIN}")[1] == "99.1 ± 0.5 (49.5)"
+    assert "63.4 / 76.9 / 73.6 % of start pixels" in text and "99.1 / 100.0 / 100.0 % with starts" in text
+    assert f"PPO-Belief − PPO-GRU = +1.50 ± {math.hypot(0.25, 0.25):.2f} on uncluttered scenes" in text
+    assert "35.25 ± 0.50 (n=100)" in text  # Table I, whole image, inside RESULTS.md
+    assert (
+        "## Table I: active localisation, whole image" in text
+        and res["tables"]["table1.md"] in (out / "table1.md").read_text()
+    )
+    assert "(`figs/table1.md`)" in text  # links relative to RESULTS.md
+
+
+def test_committed_results_md_is_up_to_date():
+    root = mk.ROOT / "results"
+    evals = mk.load_evals(root / "sweep")
+    tables = mk.build_tables(evals, root / "experiments")
+    expected = mk.results_md_text(evals, tables, root, root / "experiments", "paper_figures")
+    assert (mk.ROOT / "RESULTS.md").read_text() == expected, "run `python paper_figures/make_all.py`"
