@@ -34,6 +34,13 @@ def test_readme_puts_the_quick_start_and_three_snippets_in_its_first_40_lines():
     assert len(early) >= 3, "the README's first 40 lines must hold three Python snippets"
 
 
+def test_reproduction_is_a_reference_not_a_diary():
+    text = (ROOT / "REPRODUCTION.md").read_text()
+    assert len(text.splitlines()) <= 400
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), "a date"
+    assert not re.search(r"\bcommit [0-9a-f]{7}\b|\bworktree", text), "a commit hash or a worktree"
+
+
 def test_every_python_snippet_of_the_readme_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "__readme__"}
