@@ -104,7 +104,7 @@ RETRACT = 0.02  # m: enough for every fingertip to clear every handle's front
 # the servo straightens it (otherwise the reach pushes a finger resting on a strap onto it); reach in,
 # tips 8 mm off the face; close (servo time constant GRIP_KV / GRIP_KP = 0.15 s); pull back; hold.
 # Servo-held fingers during the reach, not compliant ones: they grasp knobs and cups more reliably.
-# The scripted-grasp counts behind both choices are in REPRODUCTION.md.
+# The scripted-grasp counts behind both choices are in docs/notes.md ("Drawer GRASP design").
 GRASP_PHASES = (
     ("retract", -RETRACT, 0.1, 0.0),
     ("settle", -RETRACT, 0.15, 0.0),
@@ -115,7 +115,7 @@ GRASP_PHASES = (
 )
 OPEN_THRESHOLD = 0.05  # slide travel that counts as opened
 # A finger that meets the handle end-on while the hand reaches in is stiff along its length and stalls
-# the hand until it slips off (the lag measured in scripted grasps is in REPRODUCTION.md); more than
+# the hand until it slips off (the lag measured in scripted grasps is in docs/notes.md); more than
 # this is reported as a sim error.
 GRASP_TRACKING_LIMIT_PX = 2.0
 MAX_PLACE_TRIES = 200
