@@ -613,7 +613,7 @@ def results_md_text(evals, tables: dict[str, str], root: Path, experiments: Path
         "",
         *(findings(evals, margin_evals, blind, contact) or ["No results yet."]),
         "",
-        f"## Localisation with start margin {MARGIN} (the default)",
+        f"## Start on the table: localisation with start margin {MARGIN} (the default)",
         "",
         table_margin(margin_evals) if margin_evals else "Not run.\n",
         "## The blind-search bound, both variants",

@@ -196,7 +196,7 @@ def test_results_md_holds_both_start_variants_from_their_jsons(tmp_path):
                        data if m is None else {**data, "start_margin": m})  # fmt: skip
     res = mk.make_all(results, out, results_md=root.parent / "RESULTS.md")
     text = (root.parent / "RESULTS.md").read_text()
-    margin_table = text.split(f"## Localisation with start margin {mk.MARGIN}")[1]
+    margin_table = text.split(f"## Start on the table: localisation with start margin {mk.MARGIN}")[1]
     assert table_row(margin_table, mk.MARGIN_LABELS["ppo-belief"])[1:3] == [
         "95.13 ± 0.21",
         "88.50 ± 0.25 (n=1000)",
