@@ -36,7 +36,7 @@ class GreedyBeliefPolicy:
     recurrent = False
 
     def __init__(self, seed: int = 0):
-        # imported here: tactile_bayes.actions loads torch, which `analysis.evaluate --help` must not
+        # imported here: tactile_bayes.actions loads torch, which `analysis.evaluate --help` need not
         from tactile_bayes.actions import MOVE_DELTAS, MOVES_PER_ACTION
 
         self.steps = MOVES_PER_ACTION * np.asarray(MOVE_DELTAS, np.int64)  # (4, 2) pixels per action
@@ -84,16 +84,20 @@ class Args:
     observation_noise: float = 0.0
     """standard deviation of Gaussian noise on every tactile reading (rad/s)"""
     json: str | None = None
-    """write the result here (analysis.evaluate's JSON)"""
+    """write the result here (agents.evaluation's JSON)"""
 
 
 def main(argv: list[str] | None = None) -> dict:
     import tyro
 
-    from analysis import evaluate as ev
+    from agents.episodes import main_for
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    return ev.main_for(AGENT_NAME, "navigation", args, prog="python agents/greedy_belief.py")
+
+    def make_policy(env):
+        return GreedyBeliefPolicy(seed=args.seed)
+
+    return main_for(AGENT_NAME, "navigation", args, make_policy, prog="python agents/greedy_belief.py")
 
 
 if __name__ == "__main__":

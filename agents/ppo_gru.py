@@ -20,19 +20,18 @@ Recurrent PPO details:
   observation after it starts the new episode: ``episode_start`` is True there.
 * A rollout keeps the hidden state it started with; each update replays whole sub-environments'
   sequences (minibatches of ``num_envs // num_minibatches`` environments x ``num_steps``) from it.
-* Everything else (GAE, advantage normalisation, clipped value loss, orthogonal initialisation,
-  learning-rate annealing, gradient clipping, truncation bootstrapping, checkpoints, resume, export,
-  evaluation, and the CPU speed settings ``--torch-threads``, ``--update-threads`` and
-  ``--channels-last`` for the encoder) is PPO-Belief's, imported from ``agents/ppo_belief.py``.
+* Everything else is PPO-Belief's (``agents/ppo_belief.py`` explains it): GAE, the loss, the encoders
+  and the input channels from ``agents/ppo_core.py``; the run's folder, logs, checkpoints, resume,
+  export and the CPU speed settings ``--torch-threads``, ``--update-threads`` and ``--channels-last``
+  (for the encoder) from ``agents/common.py``. The agents never import each other.
 """
 
 from __future__ import annotations
 
 import sys
-import time
-from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 if __package__ in (None, ""):  # run as `python agents/ppo_gru.py`: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -41,18 +40,108 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 
-from agents import ppo_belief as pb  # noqa: E402
+from agents import common  # noqa: E402
+from agents.ppo_core import (  # noqa: E402  # noqa: E402
+    ENCODERS,
+    LossTerms,
+    TrainedPolicy,
+    compute_gae,
+    gradient_step,
+    input_channels,
+    layer_init,
+    obs_to_tensor,
+    ppo_loss,
+    scored_ends,
+)
 from tactile_bayes.cli import ArgumentError, call  # noqa: E402
 
 AGENT_NAME = "ppo-gru"
 
 
 @dataclass
-class Args(pb.Args):
-    gru_hidden: int = 256
-    """GRU hidden units"""
+class Args:
+    task: Literal["localization", "navigation", "drawer"] = "localization"
+    """which task: TactileLocalization-v0, TactileNavigation-v0 or DrawerOpening-v0 (five actions)"""
+    scene: str = "uncluttered"
+    """tabletop scene preset (uncluttered, cluttered, mesh); ignored by the drawer task"""
+    seed: int = 1
+    """seed of everything: network init, action sampling, minibatches, training and evaluation episodes"""
+    total_timesteps: int = 60_000
+    """environment steps to train for (agent actions summed over the sub-environments)"""
+    num_envs: int = 8
+    """parallel sub-environments of the vector env"""
+    num_steps: int = 64
+    """steps per sub-environment per rollout (a rollout is num_envs * num_steps steps)"""
+    learning_rate: float = 2.5e-4
+    """Adam learning rate at the start"""
+    anneal_lr: bool = True
+    """decay the learning rate linearly to 0 over the run"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    bootstrap_truncation: bool = True
+    """bootstrap the value where an episode is truncated (off: the horizon ends the return)"""
     num_minibatches: int = 4
     """minibatches per epoch; each holds num_envs // num_minibatches whole environments' sequences"""
+    update_epochs: int = 4
+    """passes over each rollout"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+    clip_coef: float = 0.2
+    """PPO clipping coefficient (policy ratio and value)"""
+    clip_vloss: bool = True
+    """clip the value loss around the rollout's values"""
+    ent_coef: float = 0.01
+    """entropy bonus coefficient"""
+    vf_coef: float = 0.5
+    """value loss coefficient"""
+    max_grad_norm: float = 0.5
+    """global gradient norm clip"""
+    target_kl: float | None = None
+    """stop an update's epochs early when the approximate KL exceeds this (None: never)"""
+    encoder: Literal["nature", "impala"] = "nature"
+    """image encoder: the Nature-DQN CNN (fast on CPU) or the paper's IMPALA CNN"""
+    gru_hidden: int = 256
+    """GRU hidden units"""
+    transition_noise: float = 0.0
+    """probability that a pixel move goes in another direction than commanded"""
+    observation_noise: float = 0.0
+    """standard deviation of Gaussian noise on every tactile reading (rad/s)"""
+    max_steps: int | None = None
+    """episode horizon in actions (None: the task's, 32 on the tabletop and 16 for the drawer)"""
+    env_filter: str | None = None
+    """registered belief filter the environments run (None: envs' default)"""
+    belief_boundary: Literal["stay", "exit"] = "stay"
+    """the belief's rule for a move off the image: the filter's own (stay), or conditioned on staying (exit)"""
+    start_margin: int | None = None
+    """tabletop: start pixels at least this many pixels from every image edge (None: the env's default)"""
+    device: str = "auto"
+    """torch device for the network: auto (cuda if available, else cpu), cpu, cuda, cuda:1, ..."""
+    torch_threads: int = 1
+    """torch intra-op threads outside the PPO update (rollout forwards, evaluation)"""
+    update_threads: int = 1
+    """torch intra-op threads during the PPO update, where no env runs (0: one per usable core)"""
+    channels_last: bool = True
+    """keep the encoder's parameters in channels-last memory layout (as ppo_belief.py)"""
+    output_dir: str | None = None
+    """where logs, checkpoint and policy go (None: runs/<agent>-<task>-s<seed>-<time>)"""
+    checkpoint_every: int = 50
+    """updates between checkpoint boundaries (checkpoint written, training episodes reseeded)"""
+    eval_every: int = 25
+    """updates between evaluations on the separately seeded evaluation env (0: only at the end)"""
+    eval_episodes: int = 64
+    """episodes per periodic evaluation"""
+    final_eval_episodes: int = 200
+    """episodes of the final learned-vs-random comparison"""
+    eval_seed: int | None = None
+    """seed of the evaluation episodes (None: seed + 1_000_000, never used by training episodes' seeding)"""
+    resume: str | None = None
+    """continue from this checkpoint.pt with its Args (as ppo_belief.py); logs go on in its own directory"""
+    progress: bool = True
+    """show a tqdm progress bar"""
+    stop_after_updates: int | None = None
+    """end this session at the first checkpoint boundary after that many updates (continue with --resume)"""
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -129,18 +218,18 @@ class GRUAgent(nn.Module):
         image_size: int = 64,
     ):
         super().__init__()
-        if encoder not in pb.ENCODERS:
-            raise ValueError(f"encoder: expected one of {sorted(pb.ENCODERS)}, got {encoder!r}")
+        if encoder not in ENCODERS:
+            raise ValueError(f"encoder: expected one of {sorted(ENCODERS)}, got {encoder!r}")
         self.num_actions = num_actions
-        self.encoder, features = pb.ENCODERS[encoder](in_channels, image_size)
+        self.encoder, features = ENCODERS[encoder](in_channels, image_size)
         self.gru = nn.GRU(features + tactile_dim + num_actions + 1, hidden)
         for name, param in self.gru.named_parameters():
             if "bias" in name:
                 nn.init.constant_(param, 0)
             elif "weight" in name:
                 nn.init.orthogonal_(param, 1.0)
-        self.actor = pb.layer_init(nn.Linear(hidden, num_actions), std=0.01)
-        self.critic = pb.layer_init(nn.Linear(hidden, 1), std=1.0)
+        self.actor = layer_init(nn.Linear(hidden, num_actions), std=0.01)
+        self.critic = layer_init(nn.Linear(hidden, 1), std=1.0)
 
     def step_inputs(self, images, tactile, prev_action):
         """Per-step GRU inputs ``(N, D)``; ``prev_action`` is ``num_actions`` for "none"."""
@@ -187,26 +276,21 @@ class GRUAgent(nn.Module):
 
 def config_from_args(args: dict, agent: str = AGENT_NAME) -> dict:
     """The policy config of a training checkpoint's Args."""
-    a = Args(**args)
-    num_actions = 5 if a.task == "drawer" else 4
-    config = pb.policy_config(a, num_actions, pb.input_channels(a.task, use_belief=False), "none", agent)
+    a = Args(**{k: v for k, v in args.items() if k not in common.REMOVED_FIELDS})
+    num_actions = common.NUM_ACTIONS[a.task]
+    config = common.policy_config(a, num_actions, input_channels(a.task, use_belief=False), "none", agent)
     config.update({"gru_hidden": a.gru_hidden, "tactile_shape": [5, 16, 2]})
     return config
 
 
 def build_agent(config: dict) -> GRUAgent:
-    tactile_dim = int(np.prod(config["tactile_shape"]))
+    c, tactile_dim = config, int(np.prod(config["tactile_shape"]))
     return GRUAgent(
-        len(config["channels"]),
-        tactile_dim,
-        config["num_actions"],
-        config["encoder"],
-        config["gru_hidden"],
-        config["image_size"],
+        len(c["channels"]), tactile_dim, c["num_actions"], c["encoder"], c["gru_hidden"], c["image_size"]
     )
 
 
-class RecurrentPolicy:
+class RecurrentPolicy(TrainedPolicy):
     """A trained PPO-GRU network as a policy: ``reset(num_envs)``, ``act(obs, episode_start=None)``.
 
     Keeps each sub-environment's hidden state and previous action; ``episode_start`` (bool per
@@ -215,15 +299,8 @@ class RecurrentPolicy:
 
     recurrent = True
 
-    def __init__(
-        self, model: GRUAgent, config: dict, device="cpu", deterministic: bool = False, seed: int = 0
-    ):
-        self.model = model.to(device).eval()
-        self.config = config
-        self.device = torch.device(device)
-        self.deterministic = deterministic
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(int(seed))
+    def __init__(self, model: GRUAgent, config: dict, **kwargs):
+        super().__init__(model, config, **kwargs)
         self.reset(1)
 
     def reset(self, num_envs: int = 1, seed: int | None = None) -> None:
@@ -236,12 +313,7 @@ class RecurrentPolicy:
 
     @torch.no_grad()
     def act(self, obs: dict, episode_start=None):
-        missing = [c for c in self.config["channels"] + ["tactile"] if c not in obs]
-        if missing:
-            raise ValueError(
-                f"act: the observation has no {missing} (keys {sorted(obs)}); this policy was trained on "
-                f"{self.config['task']} ({self.config['env_id']})"
-            )
+        self.check_keys(obs, self.config["channels"] + ["tactile"])
         single = np.asarray(obs["depth"]).ndim == 2
         if single:
             obs = {k: np.asarray(v)[None] for k, v in obs.items()}
@@ -252,29 +324,14 @@ class RecurrentPolicy:
         if episode_start is not None:
             start |= torch.as_tensor(np.asarray(episode_start, bool).reshape(n), device=self.device)
         self.prev_action = torch.where(start, self.config["num_actions"], self.prev_action)
-        images = pb.obs_to_tensor(obs, self.config["channels"], "max", self.device)
+        images = obs_to_tensor(obs, self.config["channels"], "max", self.device)
         tactile = torch.as_tensor(np.asarray(obs["tactile"]), dtype=torch.float32, device=self.device)
         inputs = self.model.step_inputs(images, tactile, self.prev_action.long())
         out, self.hidden = self.model.recur(inputs, self.hidden, start)
-        logits = self.model.actor(out)
-        if self.deterministic:
-            a = logits.argmax(dim=-1)
-        else:
-            a = torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=self.generator).squeeze(-1)
-        self.prev_action = a
+        self.prev_action = a = self.choose(self.model.actor(out))
         self.fresh[:] = False
         a = a.cpu().numpy().astype(np.int64)
         return int(a[0]) if single else a
-
-
-def evaluate_model(model, config, eval_env, episodes: int, seed: int, device) -> pb.EvalResult:
-    policy = RecurrentPolicy(model, config, device=device, seed=seed)
-    policy.reset(eval_env.num_envs)
-    was_training = model.training
-    with torch.random.fork_rng(devices=[]):
-        result = pb.run_episodes(policy.act, eval_env, episodes, seed)
-    model.train(was_training)
-    return result
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -284,197 +341,146 @@ def evaluate_model(model, config, eval_env, episodes: int, seed: int, device) ->
 def train(args: Args) -> dict:
     """Train (or resume) one PPO-GRU run; returns a summary dict. The caller's torch thread count and
     deterministic-algorithms mode are restored on return."""
-    with pb.restored_torch_settings():
-        return train_session(args)
-
-
-def train_session(args: Args) -> dict:
-    """:func:`train`'s body; it sets process-wide torch settings, which :func:`train` restores."""
-    ckpt = None
-    if args.resume is not None:
-        ckpt = pb.load_checkpoint(args.resume)
-        if ckpt["agent"] != AGENT_NAME:
-            raise pb.CheckpointError(
-                f"--resume: {args.resume} is a {ckpt['agent']} checkpoint, not {AGENT_NAME}"
+    with common.restored_torch_settings():
+        args, ckpt = common.session_args(args, AGENT_NAME)
+        if args.num_envs % args.num_minibatches != 0:
+            raise ArgumentError(
+                f"--num-envs ({args.num_envs}) must be a multiple of --num-minibatches ({args.num_minibatches}): "
+                "a minibatch holds whole environments' sequences"
             )
-        saved = Args(**{**pb.LEGACY_DEFAULTS, **ckpt["args"]})
-        for name in pb.RESUME_OVERRIDABLE:
-            setattr(saved, name, getattr(args, name))
-        saved.output_dir = str(Path(args.resume).resolve().parent)  # as in pb.resumed_args
-        args = saved
-    pb.check_args(args)
-    if args.num_envs % args.num_minibatches != 0:
-        raise ArgumentError(
-            f"--num-envs ({args.num_envs}) must be a multiple of --num-minibatches ({args.num_minibatches}): "
-            "a minibatch holds whole environments' sequences"
-        )
-    T, B = args.num_steps, args.num_envs
-    batch_size = T * B
-    num_updates = max(1, args.total_timesteps // batch_size)
-    device = pb.resolve_device(args.device)
-    update_threads = pb.update_thread_count(args)
-    torch.set_num_threads(args.torch_threads)
-    torch.use_deterministic_algorithms(True, warn_only=True)
-    out_dir, eval_seed = pb.run_output(args, AGENT_NAME)
+        T, B = args.num_steps, args.num_envs
+        num_updates = max(1, args.total_timesteps // (T * B))
+        device, update_threads = common.set_torch_threads(args)
 
-    train_env = pb.make_env(args, B)
-    eval_env = pb.make_env(args, min(B, 8))
-    num_actions = int(train_env.single_action_space.n)
-    config = config_from_args(asdict(args))
-    channels = config["channels"]
-    tactile_shape = tuple(train_env.single_observation_space["tactile"].shape)
-    config["tactile_shape"] = list(tactile_shape)
-    config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
+        train_env, eval_env = common.make_env(args, B), common.make_env(args, min(B, 8))
+        num_actions = int(train_env.single_action_space.n)
+        config = config_from_args(asdict(args))
+        channels = config["channels"]
+        tactile_shape = tuple(train_env.single_observation_space["tactile"].shape)
+        config["tactile_shape"] = list(tactile_shape)
+        config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
 
-    torch.manual_seed(args.seed)
-    model = build_agent(config).to(device)
-    if args.channels_last:  # the encoder's convs run their channels-last kernels (see ppo_belief.Args)
-        model = model.to(memory_format=torch.channels_last)
-    # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
-    rng = np.random.default_rng(args.seed)
-    start_update, global_step, wall_before = pb.restore_training_state(ckpt, model, optimizer, rng)
+        torch.manual_seed(args.seed)
+        model = build_agent(config).to(device)
+        if args.channels_last:  # the encoder's convs run their channels-last kernels (see ppo_belief.py)
+            model = model.to(memory_format=torch.channels_last)
+        # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
+        optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
+        rng = np.random.default_rng(args.seed)
+        start_update, global_step, wall_before = common.restore_training_state(ckpt, model, optimizer, rng)
+        run = common.Session(args, AGENT_NAME, ckpt, num_updates=num_updates, batch_size=T * B,
+                             start_update=start_update, global_step=global_step, wall_before=wall_before)  # fmt: skip
 
-    from torch.utils.tensorboard import SummaryWriter
-    from tqdm.auto import tqdm
+        def make_policy(seed):
+            return RecurrentPolicy(model, config, device=device, seed=seed)
 
-    writer = SummaryWriter(str(out_dir), purge_step=global_step if ckpt is not None else None)
-    obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
-    tac_buf = torch.zeros((T, B, *tactile_shape), device=device)
-    prev_buf = torch.zeros((T, B), dtype=torch.long, device=device)
-    start_buf = torch.zeros((T, B), dtype=torch.bool, device=device)
-    actions = torch.zeros((T, B), dtype=torch.long, device=device)
-    logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
-    terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
-    valid = torch.zeros((T, B), dtype=torch.bool, device=device)
+        obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
+        tac_buf = torch.zeros((T, B, *tactile_shape), device=device)
+        prev_buf = torch.zeros((T, B), dtype=torch.long, device=device)
+        start_buf = torch.zeros((T, B), dtype=torch.bool, device=device)
+        actions = torch.zeros((T, B), dtype=torch.long, device=device)
+        logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
+        terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
+        valid = torch.zeros((T, B), dtype=torch.bool, device=device)
+        ep_ret, ep_len = np.zeros(B), np.zeros(B, np.int64)
+        obs_np, pending = None, np.zeros(B, bool)
 
-    ep_ret, ep_len = np.zeros(B), np.zeros(B, np.int64)
-    recent = deque(maxlen=100)
-    bar = tqdm(
-        total=num_updates * batch_size,
-        initial=(start_update - 1) * batch_size,
-        disable=not args.progress,
-        unit="step",
-        desc=f"{AGENT_NAME} {args.task}",
-        dynamic_ncols=True,
-    )
-    ckpt_path = out_dir / "checkpoint.pt"
-    t_start, steps_this_session = time.perf_counter(), 0
-    obs_np, pending, last_eval = None, np.zeros(B, bool), None
-    hidden = torch.zeros((1, B, args.gru_hidden), device=device)
-    prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
-    episode_start = torch.ones(B, dtype=torch.bool, device=device)
-    for update in range(start_update, num_updates + 1):
-        if (update - 1) % args.checkpoint_every == 0 or obs_np is None:
-            obs_np, _ = train_env.reset(seed=pb.episode_seed(args.seed, update))
-            pending[:] = False
-            ep_ret[:], ep_len[:] = 0.0, 0
-            hidden = torch.zeros((1, B, args.gru_hidden), device=device)
-            prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
-            episode_start = torch.ones(B, dtype=torch.bool, device=device)
-        if args.anneal_lr:
-            optimizer.param_groups[0]["lr"] = (1.0 - (update - 1.0) / num_updates) * args.learning_rate
-        initial_hidden = hidden.clone()
+        for update in range(start_update, num_updates + 1):
+            if (update - 1) % args.checkpoint_every == 0 or obs_np is None:
+                # a checkpoint boundary: training episodes restart from (seed, update), the GRU from zeros
+                obs_np, _ = train_env.reset(seed=common.episode_seed(args.seed, update))
+                pending[:] = False
+                ep_ret[:], ep_len[:] = 0.0, 0
+                hidden = torch.zeros((1, B, args.gru_hidden), device=device)
+                prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
+                episode_start = torch.ones(B, dtype=torch.bool, device=device)
+            if args.anneal_lr:
+                optimizer.param_groups[0]["lr"] = (1.0 - (update - 1.0) / num_updates) * args.learning_rate
+            initial_hidden = hidden.clone()
 
-        for t in range(T):
-            images = pb.obs_to_tensor(obs_np, channels, "max", device)
-            tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
-            prev_action = torch.where(episode_start, num_actions, prev_action)
-            obs_buf[t], tac_buf[t], prev_buf[t], start_buf[t] = images, tactile, prev_action, episode_start
-            valid[t] = torch.as_tensor(~pending, device=device)
+            # the rollout: T steps of every sub-environment, the hidden state carried along
+            for t in range(T):
+                images = obs_to_tensor(obs_np, channels, "max", device)
+                tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
+                prev_action = torch.where(episode_start, num_actions, prev_action)
+                obs_buf[t], tac_buf[t], prev_buf[t], start_buf[t] = (
+                    images,
+                    tactile,
+                    prev_action,
+                    episode_start,
+                )
+                valid[t] = torch.as_tensor(~pending, device=device)
+                with torch.inference_mode():
+                    action, logprob, _, value, hidden = model.get_action_and_value(
+                        images, tactile, prev_action, hidden, episode_start
+                    )
+                actions[t], logprobs[t], values[t] = action, logprob, value
+                obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
+                live = ~pending  # a pending row's step was the autoreset after its done: no transition
+                run.global_step += int(live.sum())
+                run.steps += B
+                rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
+                term, trunc = scored_ends(term, trunc, args.bootstrap_truncation)
+                terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
+                truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
+                ep_ret += np.where(live, r, 0.0)
+                ep_len += live
+                done = (term | trunc) & live
+                run.episode_ends(done, info, ep_ret, ep_len)
+                # the observation after an autoreset step is the first of a new episode
+                episode_start = torch.as_tensor(pending, device=device)
+                prev_action = action
+                pending = done
+
+            # GAE
             with torch.inference_mode():
-                action, logprob, _, value, hidden = model.get_action_and_value(
-                    images, tactile, prev_action, hidden, episode_start
-                )
-            actions[t], logprobs[t], values[t] = action, logprob, value
-            obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
-            live = ~pending
-            global_step += int(live.sum())
-            steps_this_session += B
-            rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
-            term, trunc = pb.scored_ends(term, trunc, args.bootstrap_truncation)
-            terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
-            truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
-            ep_ret += np.where(live, r, 0.0)
-            ep_len += live
-            done = (term | trunc) & live
-            pb.record_episode_ends(writer, recent, done, info, ep_ret, ep_len, global_step)
-            # the observation after an autoreset step is the first of a new episode
-            episode_start = torch.as_tensor(pending, device=device)
-            prev_action = action
-            pending = done
+                images = obs_to_tensor(obs_np, channels, "max", device)
+                tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
+                nxt_prev = torch.where(episode_start, num_actions, prev_action)
+                next_value = model.get_value(images, tactile, nxt_prev, hidden, episode_start)
+            advantages, returns = compute_gae(
+                rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
+            )
 
-        with torch.inference_mode():
-            images = pb.obs_to_tensor(obs_np, channels, "max", device)
-            tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
-            nxt_prev = torch.where(episode_start, num_actions, prev_action)
-            next_value = model.get_value(images, tactile, nxt_prev, hidden, episode_start)
-        advantages, returns = pb.compute_gae(
-            rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
-        )
+            # the PPO update: minibatches of whole environments' sequences, replayed from initial_hidden
+            envs_per_mb = B // args.num_minibatches
+            clipfracs, loss_terms = [], LossTerms.zeros()
+            torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
+            for _epoch in range(args.update_epochs):
+                env_order = rng.permutation(B)
+                for k in range(args.num_minibatches):
+                    mb_envs = torch.as_tensor(
+                        env_order[k * envs_per_mb : (k + 1) * envs_per_mb], device=device
+                    )
+                    m = valid[:, mb_envs].reshape(-1)
+                    if not m.any():
+                        continue
+                    _, newlogprob, entropy, newvalue, _ = model.get_action_and_value(
+                        obs_buf[:, mb_envs].reshape((-1, len(channels), 64, 64)),
+                        tac_buf[:, mb_envs].reshape((-1, *tactile_shape)),
+                        prev_buf[:, mb_envs].reshape(-1),
+                        initial_hidden[:, mb_envs],
+                        start_buf[:, mb_envs].reshape(-1),
+                        actions[:, mb_envs].reshape(-1),
+                    )
+                    # (T, B) buffers -> this minibatch's valid steps, in the order of its sequences
+                    old_logp, adv, ret, old_val = (
+                        x[:, mb_envs].reshape(-1)[m] for x in (logprobs, advantages, returns, values)
+                    )
+                    loss, loss_terms = ppo_loss(
+                        args, newlogprob[m], entropy[m], newvalue[m], old_logp, adv, ret, old_val
+                    )
+                    clipfracs.append(loss_terms.clipfrac)
+                    gradient_step(model, optimizer, loss, args.max_grad_norm)
+                if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
+                    break
+            torch.set_num_threads(args.torch_threads)
 
-        envs_per_mb = B // args.num_minibatches
-        clipfracs, loss_terms = [], pb.LossTerms.zeros()
-        torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
-        for _epoch in range(args.update_epochs):
-            env_order = rng.permutation(B)
-            for k in range(args.num_minibatches):
-                mb_envs = torch.as_tensor(env_order[k * envs_per_mb : (k + 1) * envs_per_mb], device=device)
-                m = valid[:, mb_envs].reshape(-1)
-                if not m.any():
-                    continue
-                _, newlogprob, entropy, newvalue, _ = model.get_action_and_value(
-                    obs_buf[:, mb_envs].reshape((-1, len(channels), 64, 64)),
-                    tac_buf[:, mb_envs].reshape((-1, *tactile_shape)),
-                    prev_buf[:, mb_envs].reshape(-1),
-                    initial_hidden[:, mb_envs],
-                    start_buf[:, mb_envs].reshape(-1),
-                    actions[:, mb_envs].reshape(-1),
-                )
-                # (T, B) buffers -> this minibatch's valid steps, in the order of its sequences
-                old_logp, adv, ret, old_val = (
-                    x[:, mb_envs].reshape(-1)[m] for x in (logprobs, advantages, returns, values)
-                )
-                loss, loss_terms = pb.ppo_loss(
-                    args, newlogprob[m], entropy[m], newvalue[m], old_logp, adv, ret, old_val
-                )
-                clipfracs.append(loss_terms.clipfrac)
-                pb.gradient_step(model, optimizer, loss, args.max_grad_norm)
-            if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
-                break
-        torch.set_num_threads(args.torch_threads)
-
-        elapsed = time.perf_counter() - t_start
-        sps = steps_this_session / max(elapsed, 1e-9)
-        pb.log_update(writer, optimizer, loss_terms, clipfracs, sps, global_step)
-        bar.update(batch_size)
-        if recent:
-            bar.set_postfix(success=f"{np.mean([e[2] for e in recent]):.2f}", sps=f"{sps:.0f}")
-
-        if args.eval_every > 0 and update % args.eval_every == 0 and update < num_updates:
-            last_eval = evaluate_model(model, config, eval_env, args.eval_episodes, eval_seed, device)
-            pb.log_evaluation(writer, last_eval, global_step)
-        boundary = update % args.checkpoint_every == 0
-        stopping = (
-            boundary
-            and args.stop_after_updates is not None
-            and (update - start_update + 1 >= args.stop_after_updates)
-        )
-        if boundary or update == num_updates:
-            pb.write_boundary(ckpt_path, AGENT_NAME, args, model, optimizer, rng, config, update=update,
-                              num_updates=num_updates, global_step=global_step, wall=wall_before + elapsed,
-                              update_threads=update_threads)  # fmt: skip
-        if stopping and update < num_updates:
-            return pb.stop_run(bar, writer, train_env, eval_env, update=update, num_updates=num_updates,
-                               global_step=global_step, ckpt_path=ckpt_path)  # fmt: skip
-    bar.close()
-    wall = wall_before + (time.perf_counter() - t_start)
-    sps = steps_this_session / max(time.perf_counter() - t_start, 1e-9)
-    return pb.finish_run(
-        AGENT_NAME, args, model, config, evaluate_model, train_env, eval_env, writer,
-        num_updates=num_updates, global_step=global_step, wall=wall, sps=sps, eval_seed=eval_seed,
-        device=device, out_dir=out_dir, ckpt_path=ckpt_path, last_eval=last_eval,
-    )  # fmt: skip
+            run.log_update(optimizer, loss_terms, clipfracs)
+            run.maybe_evaluate(update, model, make_policy, eval_env)
+            if run.boundary(update, model, optimizer, rng, config, update_threads):
+                return run.stop(update, train_env, eval_env)
+        return run.finish(model, config, make_policy, train_env, eval_env)
 
 
 def main(argv: list[str] | None = None) -> dict | None:

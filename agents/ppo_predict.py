@@ -3,10 +3,14 @@
     python agents/ppo_predict.py --task localization --total-timesteps 60000
 
 The paper's ablation of the belief's uncertainty: the agent sees the depth image, the one-hot image of
-the filter's most likely pixel (``argmax bel``) and, for navigation, the goal's one-hot image. The
-environment, network, rollout, GAE, PPO update, checkpoints and export are PPO-Belief's, imported from
-``agents/ppo_belief.py`` (read that file for the details); only the belief's transform differs, so both
-agents get exactly the same training budget and hyper-parameters for the same command line.
+the filter's most likely pixel (``argmax bel``) and, for navigation, the goal's one-hot image.
+
+A belief-transform variant of PPO-Belief, openly: the environment, network, rollout, GAE, PPO update,
+checkpoints and export are ``agents/ppo_belief.py``'s (read that file for the details), run with the
+belief transform fixed to ``argmax`` and the agent name ``ppo-predict`` (its checkpoints, policies and
+shipped files say so). Only the input differs, so both agents get exactly the same training budget and
+hyper-parameters for the same command line. This is the one agent file that imports another: written
+standalone it would be a second copy of PPO-Belief's 400 lines.
 """
 
 from __future__ import annotations

@@ -101,16 +101,16 @@ class Args:
     transition_noise: float = 0.0
     """probability that a pixel move goes in another direction than commanded"""
     json: str | None = None
-    """write the result here (analysis.evaluate's JSON)"""
+    """write the result here (agents.evaluation's JSON)"""
 
 
 def main(argv: list[str] | None = None) -> dict:
     import tyro
 
-    from analysis import evaluate as ev
+    from agents.episodes import main_for
 
     args = tyro.cli(Args, args=argv, description=__doc__.split("\n\n")[0])
-    return ev.main_for(AGENT_NAME, args.task, args, prog="python agents/scripted.py")
+    return main_for(AGENT_NAME, args.task, args, ScriptedPolicy, prog="python agents/scripted.py")
 
 
 if __name__ == "__main__":

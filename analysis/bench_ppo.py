@@ -404,12 +404,12 @@ def define_sb3_classes() -> dict[str, type]:
             encoder: str = "nature",
             image_size: int = 64,
         ):
-            from agents import ppo_belief
+            from agents import ppo_core
 
-            net, features = ppo_belief.ENCODERS[encoder](len(channels), image_size)
+            net, features = ppo_core.ENCODERS[encoder](len(channels), image_size)
             super().__init__(observation_space, features)
             self.channels, self.belief_transform = list(channels), belief_transform
-            self.belief_image = ppo_belief.belief_image
+            self.belief_image = ppo_core.belief_image
             self.cnn = net
 
         def forward(self, observations: dict) -> torch.Tensor:
@@ -730,9 +730,9 @@ def ppo_throughput(
     from stable_baselines3.common.vec_env import VecMonitor
 
     import envs
-    from agents import ppo_belief
+    from agents import common, ppo_belief
 
-    require(task in ppo_belief.TASK_IDS, f"task: expected one of {list(ppo_belief.TASK_IDS)}, got {task!r}")
+    require(task in common.TASK_IDS, f"task: expected one of {list(common.TASK_IDS)}, got {task!r}")
     unknown = sorted(set(ppo_overrides) - set(SHARED_SETTINGS))
     require(
         not unknown, f"ppo_throughput: unknown settings {unknown}; expected some of {list(SHARED_SETTINGS)}"
@@ -748,16 +748,16 @@ def ppo_throughput(
         if v is not None
     }
     base = ppo_args(task, scene, seed, **own, **ppo_overrides)
-    ppo_belief.check_args(base)
+    common.check_args(base)
     thread_counts = {
         "ppo_belief_rollout": base.torch_threads,
-        "ppo_belief_update": ppo_belief.update_thread_count(base),
+        "ppo_belief_update": common.update_thread_count(base),
         "sb3": torch.get_num_threads() if sb3_threads is None else sb3_threads,
         "process_default": torch.get_num_threads(),
     }
     T, B = base.num_steps, base.num_envs
     channels = ppo_belief.input_channels(task)
-    env_id = ppo_belief.TASK_IDS[task]
+    env_id = common.TASK_IDS[task]
     env_kwargs = {"transition_noise": base.transition_noise, "observation_noise": base.observation_noise}
     if task != "drawer":
         env_kwargs["scene"] = scene
@@ -831,7 +831,7 @@ def ppo_throughput(
         model = PPO(
             "MultiInputPolicy",
             VecMonitor(adapter),
-            seed=ppo_belief.episode_seed(seed, 1),  # the env seeds of PPO-Belief's first episodes
+            seed=common.episode_seed(seed, 1),  # the env seeds of PPO-Belief's first episodes
             policy_kwargs=sb3_policy_kwargs(channels, base.belief_transform, base.encoder),
             **sb3_ppo_kwargs(base),
         )

@@ -56,18 +56,14 @@ from typing import Annotated, Literal, get_args
 
 import tyro
 
-from analysis.evaluate import AGENTS, ONLY_TASKS, TASK_IDS, WEIGHTLESS, Agent, Scene, Task
+from agents.registry import AGENTS, ONLY_TASKS, TASK_IDS, TRAINED, WEIGHTLESS, Agent, Scene, Task
 from tactile_bayes.cli import ArgumentError, UserError, require, run
 
 PROG = "python -m analysis.sweep"
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = get_args(Scene)
 EVAL_SEED = 3_000_000_000  # training episodes are seeded below 2**31 (agents.ppo_belief.episode_seed)
-AGENT_FILES = {
-    "ppo-belief": "agents/ppo_belief.py",
-    "ppo-predict": "agents/ppo_predict.py",
-    "ppo-gru": "agents/ppo_gru.py",
-}
+AGENT_FILES = {a: AGENTS[a]["script"] for a in TRAINED}  # the training scripts, from agents/registry.py
 JOB_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
 
 
@@ -197,7 +193,7 @@ def build_jobs(
 
 def final_policy_ok(policy_dir: Path) -> bool:
     """The exported policy exists, its weights match their checksum, and it is the final one."""
-    from agents.ppo_belief import read_policy_files
+    from agents.common import read_policy_files
 
     if not (policy_dir / "config.json").is_file():
         return False
@@ -319,8 +315,8 @@ def read_curve(run_dir: Path, tag: str = "eval/success") -> dict:
 
 
 def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
-    from agents.ppo_belief import read_policy_files
-    from analysis.evaluate import write_json_atomic
+    from agents.common import read_policy_files
+    from agents.episodes import write_json_atomic
 
     config, _ = read_policy_files(Path(run_dir) / "policy")
     trained = {k: config["args"][k] for k in TRAINING_BUDGET}
@@ -372,7 +368,7 @@ def run_job(job: Job, results: str | os.PathLike, budget: Budget) -> str:
     if d is not None:
         d.mkdir(parents=True, exist_ok=True)
         if (d / "checkpoint.pt").is_file():  # a resumed run keeps its own budget: it must be this one
-            from agents.ppo_belief import load_checkpoint  # a damaged file: the CheckpointError that names it
+            from agents.common import load_checkpoint  # a damaged file: the CheckpointError that names it
 
             check_training_budget(load_checkpoint(d / "checkpoint.pt")["args"], budget, d)
     if d is None or not final_policy_ok(d / "policy"):  # else the finished run only lacks its curve

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 import torch
@@ -324,7 +326,7 @@ def test_gru_sequence_backward_matches_stepping_nn_gru_under_autograd():
 def _tiny_gru_policy():
     torch.manual_seed(1)
     args = ppo_gru.Args(gru_hidden=8)
-    config = ppo_gru.config_from_args(pb.asdict(args))
+    config = ppo_gru.config_from_args(asdict(args))
     return ppo_gru.RecurrentPolicy(ppo_gru.build_agent(config), config, deterministic=True)
 
 

@@ -13,8 +13,10 @@ import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from agents import common as shared
 from agents import ppo_belief as pb
 from agents import ppo_gru
+from agents.evaluation import load_policy
 
 
 class CoinVectorEnv(VectorEnv):
@@ -127,7 +129,7 @@ def test_channels_last_is_the_same_network_up_to_rounding(tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=1e-3, atol=1e-4)
     assert any(not torch.equal(a[k], b[k]) for k in a)  # two layouts really ran
     # the exported policy is layout-free: it loads into the default-layout network that evaluation builds
-    policy = pb.load_feedforward(tmp_path / "cl" / "policy")
+    policy = load_policy(tmp_path / "cl" / "policy")
     assert all(p.is_contiguous() for p in policy.model.parameters())
 
 
@@ -144,11 +146,11 @@ def test_a_checkpoint_from_before_the_speed_settings_resumes_with_its_own_numeri
     module.main([*common, "--output-dir", str(tmp_path / "b"), "--stop-after-updates", "1"])
     path = tmp_path / "b" / "checkpoint.pt"
     ckpt = torch.load(path, weights_only=True)
-    for name in pb.LEGACY_DEFAULTS:
+    for name in shared.LEGACY_DEFAULTS:
         del ckpt["args"][name]
     torch.save(ckpt, path)
     if module is pb:
-        assert pb.resumed_args(pb.Args(resume=str(path)), ckpt).channels_last is False
+        assert shared.resumed_args(pb.Args(resume=str(path)), ckpt).channels_last is False
     module.main(["--resume", str(path), "--no-progress"])
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
     b = torch.load(path, weights_only=True)
@@ -160,5 +162,5 @@ def test_a_checkpoint_from_before_the_speed_settings_resumes_with_its_own_numeri
 def test_bad_update_threads_are_refused(tmp_path):
     with pytest.raises(ValueError, match="--update-threads: expected an integer >= 0"):
         pb.main(["--update-threads", "-1", "--output-dir", str(tmp_path / "x")])
-    assert pb.update_thread_count(pb.Args(update_threads=0)) >= 1
-    assert pb.update_thread_count(pb.Args(update_threads=3)) == 3
+    assert shared.update_thread_count(pb.Args(update_threads=0)) >= 1
+    assert shared.update_thread_count(pb.Args(update_threads=3)) == 3

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import gymnasium as gym
 import numpy as np
@@ -10,8 +11,8 @@ import pytest
 import torch
 
 import envs
+from agents import common, ppo_gru, pretrained
 from agents import ppo_belief as pb
-from agents import ppo_gru, pretrained
 from agents.greedy_belief import GreedyBeliefPolicy
 from agents.scripted import ScriptedPolicy
 from analysis import evaluate as ev
@@ -29,13 +30,13 @@ KEYS = [
 def _export_belief(tmp_path, task="localization", agent="ppo-belief", seed=0, **arg_values):
     torch.manual_seed(seed)
     args = pb.Args(task=task, **arg_values)
-    config = pb.config_from_args(pb.asdict(args), agent)
+    config = pb.config_from_args(asdict(args), agent)
     model = pb.build_agent(config)
-    return model, config, pb.export_policy(model, config, tmp_path / f"{agent}-{task}")
+    return model, config, common.export_policy(model, config, tmp_path / f"{agent}-{task}")
 
 
 def _obs_batch(task="localization", n=3, seed=0):
-    env = envs.make_vec(pb.TASK_IDS[task], n, filter="uniform")
+    env = envs.make_vec(common.TASK_IDS[task], n, filter="uniform")
     obs, _ = env.reset(seed=seed)
     obs, *_ = env.step(np.arange(n) % 4)
     return obs
@@ -321,7 +322,7 @@ def test_every_shipped_policy_loads_and_acts_on_its_task(name):
 
 def test_a_policy_trained_under_the_exit_boundary_is_evaluated_under_it(tmp_path):
     _, _, path = _export_belief(tmp_path, belief_boundary="exit")
-    train_env = pb.make_env(pb.Args(belief_boundary="exit"), 1)
+    train_env = common.make_env(pb.Args(belief_boundary="exit"), 1)
     assert train_env.unwrapped.filter.transition.boundary == "exit"
     train_env.close()
     out = tmp_path / "res.json"

@@ -117,7 +117,7 @@ def test_iqm_is_rliables_interquartile_mean_of_each_seeds_evaluation():
 
 
 def test_make_all_writes_every_output_deterministically(tmp_path):
-    from agents import ppo_belief
+    from agents import common, ppo_belief
 
     results, out = tmp_path / "sweep", tmp_path / "figs"
     write_eval(results, "ppo-belief", "navigation", "s1", scene="mesh", mean_length=11.5, length_se=0.25)
@@ -126,9 +126,9 @@ def test_make_all_writes_every_output_deterministically(tmp_path):
     for task in ("localization", "navigation"):
         args = ppo_belief.Args(task=task)
         channels = ppo_belief.input_channels(task)
-        config = ppo_belief.policy_config(args, 4, channels, "max", "ppo-belief")
+        config = common.policy_config(args, 4, channels, "max", "ppo-belief")
         torch.manual_seed(0)
-        given[task] = str(ppo_belief.export_policy(ppo_belief.build_agent(config), config, tmp_path / task))
+        given[task] = str(common.export_policy(ppo_belief.build_agent(config), config, tmp_path / task))
     res = mk.make_all(results, out, fig4_given=given)
     names = ["table1.md", "table2.md", "table3.md", "table_drawer.md", "SUMMARY.md", "fig3_training.png",
              "fig4_belief_sequence.png"]  # fmt: skip

@@ -50,10 +50,11 @@ def test_bad_margins_are_named(value, error, match):
 
 def test_the_agents_refuse_a_margin_on_the_drawer():
     import agents.ppo_belief as pb
+    from agents import common
     from tactile_bayes.cli import ArgumentError
 
     with pytest.raises(ArgumentError, match="--start-margin"):
-        pb.check_args(pb.Args(task="drawer", start_margin=4))
+        common.check_args(pb.Args(task="drawer", start_margin=4))
     with pytest.raises(ArgumentError, match="--start-margin"):
-        pb.check_args(pb.Args(start_margin=40))
-    pb.check_args(pb.Args(start_margin=16))
+        common.check_args(pb.Args(start_margin=40))
+    common.check_args(pb.Args(start_margin=16))

@@ -1,25 +1,17 @@
 """Shipped policies: one directory per name, ``<name>/config.json`` + ``<name>/model.safetensors``.
 
-Load one with ``analysis.evaluate.load_policy(name)``. The directory of a run's exported policy
-(``runs/<run>/policy``) is copied here under its shipped name; ``config.json`` records the weights'
-SHA-256 and the training steps, wall time and SPS.
+Load one with ``agents.evaluation.load_policy(name)``; the names are ``agents.registry.SHIPPED_POLICIES``.
+The directory of a run's exported policy (``runs/<run>/policy``) is copied here under its shipped name;
+``config.json`` records the weights' SHA-256 and the training steps, wall time and SPS.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-SHIPPED_POLICIES = (
-    "ppo-belief-localization",
-    "ppo-belief-navigation",
-    "ppo-belief-drawer",
-    "ppo-predict-localization",
-    "ppo-predict-navigation",
-    "ppo-predict-drawer",
-    "ppo-gru-localization",
-    "ppo-gru-navigation",
-    "ppo-gru-drawer",
-)
+from agents.registry import SHIPPED_POLICIES
+
+__all__ = ["SHIPPED_POLICIES", "available", "policy_dir"]
 ROOT = Path(__file__).resolve().parent
 
 
