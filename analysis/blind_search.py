@@ -73,9 +73,7 @@ def _check(touches: np.ndarray, free: np.ndarray, goal, weights) -> None:
         raise ValueError(f"touches: expected shape ({len(MOVE_DELTAS)}, H, H), got {touches.shape}")
     for name, x in (("free", free), ("goal", goal), ("weights", weights)):
         if x is not None and x.shape != touches.shape[1:]:
-            raise ValueError(
-                f"{name}: expected shape {touches.shape[1:]} (the touches' image), got {x.shape}"
-            )
+            raise ValueError(f"{name}: expected shape {touches.shape[1:]} (the touches' image), got {x.shape}")
     if weights is not None and not (np.isfinite(weights).all() and (weights >= 0).all()):
         raise ValueError("weights: expected finite values >= 0")
     if not (free if weights is None else free & (weights > 0)).any():
@@ -283,9 +281,7 @@ def main_args(a: Args) -> dict:
     require(a.horizon >= 1, f"--horizon: expected an integer >= 1, got {a.horizon}")
     require(a.width >= 0, f"--width: expected an integer >= 0 (0: exact), got {a.width}")
     require(0 <= a.start_margin <= 31, f"--start-margin: expected pixels in [0, 31], got {a.start_margin}")
-    require(
-        a.random_sequences >= 0, f"--random-sequences: expected an integer >= 0, got {a.random_sequences}"
-    )
+    require(a.random_sequences >= 0, f"--random-sequences: expected an integer >= 0, got {a.random_sequences}")
     from tqdm.auto import tqdm
 
     import envs
@@ -295,9 +291,7 @@ def main_args(a: Args) -> dict:
     env = envs.make_vec(env_id, 1, filter="uniform", scene=a.scene, start_margin=a.start_margin)
     rng = np.random.default_rng(a.seed)
     best, random_share, by_step, sequences = [], [], [], []
-    for seed in tqdm(
-        range(a.seed, a.seed + a.scenes), desc="scenes", disable=not (a.progress and sys.stderr.isatty())
-    ):
+    for seed in tqdm(range(a.seed, a.seed + a.scenes), desc="scenes", disable=not (a.progress and sys.stderr.isatty())):
         touches, free, goal, weights = episode_arrays(env, seed, a.task, a.start_margin)
         found = best_blind_sequence(touches, free, a.horizon, a.width or None, goal=goal, weights=weights)
         best.append(found.share)
@@ -311,10 +305,7 @@ def main_args(a: Args) -> dict:
 
     def mean_se(x) -> dict:
         x = np.asarray(x, float)
-        return {
-            "mean": float(x.mean()),
-            "se": float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else None,
-        }
+        return {"mean": float(x.mean()), "se": float(x.std(ddof=1) / math.sqrt(len(x))) if len(x) > 1 else None}
 
     curve = np.mean(by_step, 0)
     out = {

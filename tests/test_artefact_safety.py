@@ -22,9 +22,7 @@ from tactile_bayes.models import FactorizedObservationModel
 
 
 def _digests(folder):
-    return {
-        p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()
-    }
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir()) if p.is_file()}
 
 
 @pytest.fixture(scope="module")
@@ -95,17 +93,13 @@ def test_calibration_records_the_full_command_and_keeps_other_files(walks_and_fi
     assert filt.likelihood_scale == rep["chosen_likelihood_scale"] in (0.1, 1.0)
     assert json.loads((filter_copy / "train_summary.json").read_text()) == {"kept": True}
     cfg = json.loads((filter_copy / "config.json").read_text())
-    assert (
-        cfg["metadata"]["note"] == "trained" and cfg["metadata"]["likelihood_scale_calibration"]["episodes"]
-    )
+    assert cfg["metadata"]["note"] == "trained" and cfg["metadata"]["likelihood_scale_calibration"]["episodes"]
     assert sorted(p.name for p in filter_copy.parent.iterdir()) == ["f"]
 
 
 # -- collect ---------------------------------------------------------------------------------------------
 def _small(out, **kw):
-    return collect.Args(
-        **{"out": out, "episodes": 4, "shard_size": 3, "actions": 2, "num_envs": 2, "seed": 5, **kw}
-    )
+    return collect.Args(**{"out": out, "episodes": 4, "shard_size": 3, "actions": 2, "num_envs": 2, "seed": 5, **kw})
 
 
 def test_a_mistyped_collection_leaves_nothing_and_the_corrected_command_runs(tmp_path):
@@ -236,10 +230,7 @@ def test_a_filter_type_this_version_does_not_build_is_refused(tmp_path, error_te
         (lambda c: c["filter"].pop("likelihood_scale"), "lacks keys ['likelihood_scale']"),
         (lambda c: c["observation"]["config"].pop("tau"), "missing key(s) ['tau']"),
         (lambda c: c["transition"]["config"].update(min_prob="x"), "key 'min_prob' must be a number"),
-        (
-            lambda c: c["observation"]["config"].update(feature_dim=4.5),
-            "key 'feature_dim' must be an integer",
-        ),
+        (lambda c: c["observation"]["config"].update(feature_dim=4.5), "key 'feature_dim' must be an integer"),
     ],
 )
 def test_every_config_field_is_validated_with_file_and_key(tmp_path, edit, key):

@@ -56,9 +56,7 @@ def test_first_touch_matches_the_plain_simulation(seed):
     rng = np.random.default_rng(100 + seed)
     for _ in range(20):
         actions = rng.integers(0, 4, 12)
-        np.testing.assert_array_equal(
-            first_touch(touches, free, actions), plain_first_touch(touches, free, actions)
-        )
+        np.testing.assert_array_equal(first_touch(touches, free, actions), plain_first_touch(touches, free, actions))
         np.testing.assert_array_equal(
             first_touch(touches, free, actions, goal), plain_first_touch(touches, free, actions, goal)
         )

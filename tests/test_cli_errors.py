@@ -33,10 +33,7 @@ def test_a_user_error_is_one_line_and_exit_status_2(capsys):
     with pytest.raises(SystemExit) as exit_:
         call(bad, None, prog="python -m analysis.x")
     assert exit_.value.code == EXIT_USER_ERROR
-    assert (
-        capsys.readouterr().err
-        == "python -m analysis.x: error: --episodes: expected an integer >= 1, got 0\n"
-    )
+    assert capsys.readouterr().err == "python -m analysis.x: error: --episodes: expected an integer >= 1, got 0\n"
 
     def missing(_):
         open("/no/such/file")
@@ -73,25 +70,20 @@ def _one_line_error(proc, *words, prog="python -m analysis."):
 
 def test_scripts_report_user_mistakes_in_one_line(tmp_path):
     out = tmp_path / "walks"
-    _one_line_error(
-        _run("-m", "analysis.collect", "--out", str(out), "--scene", "kitchen"), "--scene", "kitchen"
-    )
+    _one_line_error(_run("-m", "analysis.collect", "--out", str(out), "--scene", "kitchen"), "--scene", "kitchen")
     assert not out.exists()
     _one_line_error(
         _run("-m", "analysis.calibrate_filter", "--filter", str(tmp_path / "nope"), "--data", str(tmp_path)),
         "--filter",
     )
     _one_line_error(
-        _run(
-            "-m", "analysis.train_filter", "--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "run")
-        ),
+        _run("-m", "analysis.train_filter", "--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "run")),
         "no such directory",
     )
     assert not (tmp_path / "run").exists()
     _one_line_error(_run("-m", "analysis.filter_eval", "--filters", "nope"), "unknown filters")
     _one_line_error(
-        _run("-m", "analysis.filter_eval", "--filters", "learned-unet", "--unet", str(tmp_path / "u")),
-        "--unet",
+        _run("-m", "analysis.filter_eval", "--filters", "learned-unet", "--unet", str(tmp_path / "u")), "--unet"
     )
     _one_line_error(
         _run("-m", "analysis.evaluate", "--agent", "random-belief", "--task", "drawer", "--scene", "mesh",
@@ -111,9 +103,7 @@ def test_scripts_report_user_mistakes_in_one_line(tmp_path):
 def test_agent_scripts_report_user_mistakes_in_one_line(tmp_path):
     """Training and evaluation scripts in agents/: a bad flag or a damaged --resume file is one line naming
     the script, never a traceback from inside torch's unpickler."""
-    _one_line_error(
-        _run("agents/ppo_belief.py", "--num-envs", "0"), "--num-envs", prog="python agents/ppo_belief.py"
-    )
+    _one_line_error(_run("agents/ppo_belief.py", "--num-envs", "0"), "--num-envs", prog="python agents/ppo_belief.py")
     damaged = tmp_path / "checkpoint.pt"
     damaged.write_bytes(b"not a checkpoint")
     _one_line_error(
@@ -125,9 +115,7 @@ def test_agent_scripts_report_user_mistakes_in_one_line(tmp_path):
         prog="python agents/ppo_predict.py",
     )  # fmt: skip
     _one_line_error(
-        _run("agents/random_belief.py", "--episodes", "0"),
-        "--episodes",
-        prog="python agents/random_belief.py",
+        _run("agents/random_belief.py", "--episodes", "0"), "--episodes", prog="python agents/random_belief.py"
     )
 
 
@@ -184,7 +172,7 @@ def test_the_default_unet_filter_loads_from_any_directory(tmp_path, monkeypatch)
 
 
 # -- a user's own model, shipped and loaded in a fresh process ---------------------------------------------
-USER_MODEL = """
+USER_MODEL = '''
 import torch
 from torch import nn
 from tactile_bayes.pretrained import register_model
@@ -203,7 +191,7 @@ class MyObsModel(nn.Module):
 
     def forward(self, observation, action, image):
         return -self.weight * self.scale * image
-"""
+'''
 
 
 def test_a_user_model_ships_and_loads_once_its_module_is_imported(tmp_path):

@@ -28,9 +28,7 @@ def _walk_to(env, info, target):
 
 
 def test_fingers_read_zero_in_free_space_and_deflect_on_contact():
-    env = envs.TactileLocalizationEnv(
-        scene=Scene([BOX]), max_steps=200, filter="uniform"
-    )  # physics only: no success
+    env = envs.TactileLocalizationEnv(scene=Scene([BOX]), max_steps=200, filter="uniform")  # physics only: no success
     _, info = env.reset(seed=3)
     # the box spans pixels 28..35; go to its left, clear of it, on the row of its centre
     obs, info = _walk_to(env, info, (31, 8))

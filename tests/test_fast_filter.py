@@ -358,12 +358,7 @@ def _bilinear_brute_force(ll: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
             r0, c0 = math.floor(r), math.floor(c)
             fr, fc = r - r0, c - c0
             total = 0.0
-            corners = (
-                (0, 0, (1 - fr) * (1 - fc)),
-                (0, 1, (1 - fr) * fc),
-                (1, 0, fr * (1 - fc)),
-                (1, 1, fr * fc),
-            )
+            corners = ((0, 0, (1 - fr) * (1 - fc)), (0, 1, (1 - fr) * fc), (1, 0, fr * (1 - fc)), (1, 1, fr * fc))
             for dr, dc, wt in corners:
                 if wt > 0:
                     total += wt * math.exp(float(ll[i, min(r0 + dr, h - 1), min(c0 + dc, w - 1)]))

@@ -88,9 +88,7 @@ def test_exit_boundary_matches_a_dense_filter_that_drops_what_leaves_the_grid(no
     moves.reset(torch.zeros(b, h, w), prior=torch.tensor(prior, dtype=torch.float32))
     for t in range(steps):
         f.step(torch.tensor(logliks[t], dtype=torch.float32), torch.tensor(actions[t]))
-    moves.step_moves(
-        torch.tensor(logliks.transpose(1, 0, 2, 3), dtype=torch.float32), torch.tensor(actions.T)
-    )
+    moves.step_moves(torch.tensor(logliks.transpose(1, 0, 2, 3), dtype=torch.float32), torch.tensor(actions.T))
     for i in range(b):
         ref = brute_force(prior[i], logliks[:, i], actions[:, i], noise, "exit")[-1]
         np.testing.assert_allclose(f.belief[i].numpy(), ref, atol=1e-5)

@@ -41,9 +41,7 @@ def test_metrics_still_accept_minus_inf_log_beliefs():
 
 
 # -- depth noise --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    "value", [100, 10, 10.5, {"missing_prob": 1.0}, {"outlier_prob": 1.0}, {"sigma": 0.05}]
-)
+@pytest.mark.parametrize("value", [100, 10, 10.5, {"missing_prob": 1.0}, {"outlier_prob": 1.0}, {"sigma": 0.05}])
 def test_a_depth_noise_that_makes_the_image_meaningless_is_refused(value):
     with pytest.raises(ValueError, match="meaningless"):
         check_depth_noise(value)

@@ -72,10 +72,7 @@ def gaussian_maps(gen: torch.Generator, sigma: float = 2.5) -> torch.Tensor:
 def make(kind: str, model, on_degenerate: str = "raise") -> Filter:
     if kind == "particle":
         return ParticleFilter(
-            model,
-            num_particles=200,
-            transition_noise=0.1,
-            generator=torch.Generator().manual_seed(3),
+            model, num_particles=200, transition_noise=0.1, generator=torch.Generator().manual_seed(3),
             on_degenerate=on_degenerate,
         )
     if kind == "kalman":
@@ -209,21 +206,14 @@ class NoMaskFilter(HistogramFilter):
 
 def test_env_uses_the_filters_own_masked_step():
     model = MapModel()
-    for filt in (
-        ParticleFilter(model),
-        KalmanFilter(model),
-        UnscentedKalmanFilter(model),
-        HistogramFilter(ShiftTransition(), UniformObservation()),
-    ):
+    for filt in (ParticleFilter(model), KalmanFilter(model), UnscentedKalmanFilter(model),
+                 HistogramFilter(ShiftTransition(), UniformObservation())):
         assert masks_rows(filt), type(filt).__name__
     plain = NoMaskFilter(ShiftTransition(), UniformObservation())
     plain.reset(torch.zeros(B, H, W))
     with pytest.raises(TypeError, match="cannot leave some rows untouched"):
-        plain.step_moves(
-            torch.zeros(B, M, 4, 2),
-            torch.zeros(B, M, dtype=torch.long),
-            active=torch.tensor([True, False, True, True, True]),
-        )
+        plain.step_moves(torch.zeros(B, M, 4, 2), torch.zeros(B, M, dtype=torch.long),
+                         active=torch.tensor([True, False, True, True, True]))
 
     # through the environments' entry point: the inactive rows (zeros in the env, NaN here) are untouched
     filt = make("particle", MapModel())
