@@ -63,7 +63,7 @@ _LAZY = {
     "TabletopEnv": (".core.env", "TaskEnv"),  # the old base class of the tabletop envs
     "TaskVectorEnv": (".core.vector", "TaskVectorEnv"),
     "TabletopVectorEnv": (".core.vector", "TaskVectorEnv"),  # the old base class of the vector envs
-    "make_vec": (".core.vector", "make_vec"),
+    "make_vec": (".core.make", "make_vec"),
     "generate_walks": (".core.walks", "generate_walks"),
     "generate_drawer_walks": (".tasks.drawer", "generate_drawer_walks"),
     "drawer_sim": (".sim.drawer", None),  # the drawer's model builder's old name
@@ -88,10 +88,10 @@ def __getattr__(name: str):
         mod = importlib.import_module(module, __name__)
         return mod if attr is None else getattr(mod, attr)
     if name in _CLASSES:
-        from .core import registry
+        from .core import make
 
         task, kind = _CLASSES[name]
-        return registry.env_class(task) if kind == "env" else registry.vector_class(task)
+        return make.env_class(task) if kind == "env" else make.vector_class(task)
     if name == "ENV_IDS":
         return registered_ids()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

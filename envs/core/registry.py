@@ -2,8 +2,9 @@
 
 ``register_task(name, hooks, env_id=...)`` records a task (its :class:`~envs.core.pipeline.Task` hooks
 class, or ``"module:Class"`` to import on first use) and registers ``env_id`` with gymnasium, with entry
-points that build this package's one :class:`~envs.core.env.TaskEnv` / :class:`~envs.core.vector.TaskVectorEnv`
-for the task. Nothing heavy is imported here: ``import envs`` registers the shipped tasks by name.
+points (``envs.core.make``, named as strings) that build this package's one
+:class:`~envs.core.env.TaskEnv` / :class:`~envs.core.vector.TaskVectorEnv` for the task. The registry holds
+specs only and imports no other module of the package: ``import envs`` registers the shipped tasks by name.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ def register_task(
         # string entry points with the task in the spec's kwargs: the spec stays serialisable
         gym.register(
             id=env_id,
-            entry_point=f"{__name__}:make_env",
-            vector_entry_point=f"{__name__}:make_vector_env",
+            entry_point="envs.core.make:make_env",
+            vector_entry_point="envs.core.make:make_vector_env",
             kwargs={"task": name},
         )
     return spec
@@ -80,41 +81,3 @@ def task_for_id(env_id: str) -> str:
 def registered_ids() -> dict[str, str]:
     """``{env_id: task name}`` of every registered task with a gymnasium id."""
     return dict(_IDS)
-
-
-def env_class(name: str) -> type:
-    """The single-environment class of task ``name`` (a :class:`~envs.core.env.TaskEnv`, made once)."""
-    spec = get_task(name)
-    if "env" not in spec._classes:
-        from .env import TaskEnv
-
-        spec._classes["env"] = _named(TaskEnv, f"{spec.class_name}Env", name, spec)
-    return spec._classes["env"]
-
-
-def vector_class(name: str) -> type:
-    """The vector-environment class of task ``name`` (a :class:`~envs.core.vector.TaskVectorEnv`, made once)."""
-    spec = get_task(name)
-    if "vector" not in spec._classes:
-        from .vector import TaskVectorEnv
-
-        spec._classes["vector"] = _named(TaskVectorEnv, f"{spec.class_name}VectorEnv", name, spec)
-    return spec._classes["vector"]
-
-
-def _named(base: type, cls_name: str, task: str, spec: TaskSpec) -> type:
-    doc = f"``{spec.env_id or task}``: {base.__name__} of the {task!r} task.\n\n{(spec.hooks.__doc__ or '').strip()}"
-    cls = type(cls_name, (base,), {"task_name": task, "__doc__": doc})
-    if isinstance(spec.hooks_ref, type) and spec.hooks_ref.__module__.startswith("envs."):
-        cls.__module__ = "envs"  # importable (and picklable) as envs.<cls_name>
-    return cls
-
-
-def make_env(task: str, **kwargs):
-    """``gym.make``'s entry point: the single environment of ``task``."""
-    return env_class(task)(**kwargs)
-
-
-def make_vector_env(task: str, num_envs: int = 1, **kwargs):
-    """``gym.make_vec``'s entry point: ``num_envs`` environments of ``task`` in one vector env."""
-    return vector_class(task)(num_envs, **kwargs)

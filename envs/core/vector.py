@@ -38,7 +38,6 @@ from gymnasium.vector.utils import batch_space
 
 from .env import CoreAccess, make_core
 from .pipeline import check_actions
-from .registry import task_for_id, vector_class
 
 
 def as_autoreset_mode(mode) -> AutoresetMode:
@@ -222,17 +221,3 @@ def stack_infos(per_row: list[dict]) -> dict | None:
         out[key] = array
         out[f"_{key}"] = mask
     return out
-
-
-def make_vec(env_id: str, num_envs: int, **kwargs) -> TaskVectorEnv:
-    """``num_envs`` copies of a registered task, stepped as one batch.
-
-    Args:
-        env_id: a registered id (``TactileLocalization-v0``, ``TactileNavigation-v0``, ``DrawerOpening-v0``
-            or one of :func:`envs.register_task`).
-        num_envs: number of sub-environments (>= 1).
-        **kwargs: the single environment's keyword arguments (``filter``, noise, ``image_size``, ``tau``,
-            ``max_steps``, ``render_mode``, ``record`` and the task's own, e.g. ``scene``), plus
-            ``autoreset_mode`` and ``nthread``.
-    """
-    return vector_class(task_for_id(env_id))(num_envs, **kwargs)
