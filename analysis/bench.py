@@ -23,6 +23,10 @@ Measured (each figure the median of ``--repeats`` timed repeats):
   resampling every update) against a loop over the filters doing the same in numpy with filterpy's
   ``systematic_resample`` (``--particle-only`` measures only this).
 
+With ``--every-filter`` also each filter's predict and update (histogram with shift and convolution
+transitions, particle, Kalman, UKF) next to the floor, and with ``--fidelity`` the physics' fidelity: the
+finger angles along sweeps across primitives against a 10x slower simulation at a 1 ms step.
+
 Speed is reported in ratios measured in the same run: absolute numbers vary ~3x between machines here.
 """
 
@@ -38,12 +42,13 @@ import sys
 import time
 from pathlib import Path
 
+from analysis.bench_report import NUM_ENVS, markdown, particle_markdown  # noqa: F401
 from tactile_bayes import cli
+from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError, command_line, require
 
 PRESETS = ("uncluttered", "cluttered", "mesh")
 BATCHES = (1, 8, 64)
-NUM_ENVS = 8
 
 
 def _median_time(fn, seconds: float, repeats: int, min_calls: int = 1) -> float:
@@ -508,6 +513,126 @@ def particle_vs_filterpy(seconds: float, repeats: int, cases=PARTICLE_CASES) -> 
 
 
 # -- the whole run ------------------------------------------------------------------------------------------
+def fidelity() -> dict:
+    """Physical fidelity, not speed: finger angles along sweeps across primitives at the env's settings
+    against 10x slower at a 1 ms step (``--fidelity``)."""
+    import mujoco
+    import numpy as np
+
+    import envs
+    from envs import sim
+
+    objs = [
+        envs.Primitive("box", (0.05, 0.05, 0.03), (0.0, 0.0)),
+        envs.Primitive("cylinder", (0.045, 0.04), (0.15, 0.15)),
+        envs.Primitive("sphere", (0.04,), (-0.15, 0.15)),
+        envs.Primitive("capsule", (0.025, 0.04), (0.15, -0.15), 0.5),
+    ]
+    paths = [
+        ((-0.15, 0.0), (0.15, 0.0)),
+        ((0.0, -0.15), (0.0, 0.15)),
+        ((0.0, 0.15), (0.3, 0.15)),
+        ((-0.15, 0.0), (-0.15, 0.3)),
+        ((0.15, -0.3), (0.15, 0.0)),
+        ((-0.15, -0.01), (0.15, 0.02)),
+    ]
+
+    def sweep(dt: float, slow: int):
+        saved = (sim.TIMESTEP, sim.WELD_TIMECONST, sim.WELD_LEAD)
+        sim.TIMESTEP, sim.WELD_TIMECONST = dt, 2 * dt
+        sim.WELD_LEAD = 2 * sim.WELD_TIMECONST - dt
+        try:
+            cam = sim.Camera(64)
+            m = sim.compile_spec(sim.scene_spec(envs.Scene(objs), cam))
+            d, lay = mujoco.MjData(m), sim.layout(m)
+            speed = cam.pitch() / (sim.SUBSTEPS_PER_MOVE * saved[0]) / slow  # env speed / slow
+            out = []
+            for p0, p1 in paths:
+                p0 = np.array([*p0, sim.HAND_HEIGHT])
+                p1 = np.array([*p1, sim.HAND_HEIGHT])
+                n = int(round(np.linalg.norm(p1 - p0) / (speed * dt)))
+                sim.set_hand(m, d, lay, p0)
+                frac = (np.arange(1, n + 1) / n)[:, None]
+                v = (p1 - p0) / (n * dt)
+                states = sim.Stepper(0).run(
+                    [m], sim.get_state(m, d, lay)[None], (p0 + (p1 - p0) * frac + sim.WELD_LEAD * v)[None]
+                )[0]
+                q = states[:, [lay.state_qpos(i) for i in lay.finger_qpos]]
+                out.append((np.linalg.norm(p1 - p0) * frac[:, 0], q))
+            return out
+        finally:
+            sim.TIMESTEP, sim.WELD_TIMECONST, sim.WELD_LEAD = saved
+
+    fast, ref = sweep(sim.TIMESTEP, 1), sweep(0.001, 10)
+    devs, peaks = [], []
+    for (sf, qf), (sr, qr) in zip(fast, ref, strict=True):
+        qi = np.stack([np.interp(sr, sf, qf[:, j]) for j in range(2)], axis=1)
+        devs.append(np.abs(qi - qr).mean())
+        peaks.append(np.abs(qr).max())
+    return {
+        "mean_abs_angle_error_rad": float(np.mean(devs)),
+        "worst_path_rad": float(np.max(devs)),
+        "mean_peak_deflection_rad": float(np.mean(peaks)),
+    }
+
+
+def every_filter_ms(batches=BATCHES, size: int = 64, repeats: int = 200, particles: int = 1000) -> list[dict]:
+    """Each filter's ``predict`` and ``update`` (ms, mean of ``repeats`` calls after 5 warm-up calls) on random
+    likelihoods at each batch size, next to the floor of any log-space update, one fused
+    ``(a + b).exp().sum()`` pass (``--every-filter``)."""
+    import torch
+
+    import tactile_bayes as tb
+    from tactile_bayes.observation import GivenLikelihood
+
+    def _time(fn, repeats: int) -> float:
+        for _ in range(5):
+            fn()
+        t = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        return (time.perf_counter() - t) / repeats * 1e3
+
+    rows = []
+    for b in batches:
+        image = torch.rand(b, size, size)
+        ll = torch.randn(b, size, size)
+        act = torch.randint(0, 4, (b,))
+        lb = torch.log_softmax(torch.randn(b, size * size), 1).reshape_as(ll)
+        filters = {
+            "histogram/shift": tb.HistogramFilter(tb.ShiftTransition(0.05), GivenLikelihood()),
+            "histogram/conv3": tb.HistogramFilter(tb.ConvTransition(), GivenLikelihood()),
+            "particle": tb.ParticleFilter(
+                GivenLikelihood(), num_particles=particles, generator=torch.Generator().manual_seed(0)
+            ),
+            "kalman": tb.KalmanFilter(GivenLikelihood()),
+            "ukf": tb.UnscentedKalmanFilter(GivenLikelihood()),
+        }
+        with torch.inference_mode():
+            floor = _time(lambda lb=lb, ll=ll: (lb + ll).exp().sum(), repeats)
+            for name, f in filters.items():
+                f.reset(image)
+                reps = repeats if b <= 8 or not name.endswith(("kalman", "ukf")) else max(10, repeats // 10)
+                pred = _time(lambda f=f, act=act: f.predict(act), reps)
+                upd = _time(lambda f=f, ll=ll, act=act: f.update(ll, act), reps)
+                rows.append(
+                    {
+                        "filter": name,
+                        "batch": b,
+                        "predict_ms": round(pred, 4),
+                        "update_ms": round(upd, 4),
+                        "floor_ms": round(floor, 4),
+                        "step_vs_floor": round((pred + upd) / floor, 1),
+                    }
+                )
+                print(
+                    f"{name:16s} B={b:3d}  predict {pred:7.3f} ms  update {upd:7.3f} ms   "
+                    f"floor {floor:6.3f} ms  (step = {(pred + upd) / floor:5.1f} x floor)",
+                    flush=True,
+                )
+    return rows
+
+
 def machine() -> dict:
     import mujoco
     import numpy as np
@@ -635,247 +760,8 @@ def ratios(r: dict) -> dict:
     return out
 
 
-# -- BENCHMARKS.md ------------------------------------------------------------------------------------------
-def markdown(
-    r: dict,
-    command: str,
-    json_path: str | None,
-    baseline: dict | None = None,
-    baseline_path: str | None = None,
-) -> str:
-    m, q = r["machine"], r["ratios"]
-    lines = [
-        "# Benchmarks",
-        "",
-        "Generated by `analysis.bench` from "
-        + (f"`{json_path}`" if json_path else "one run")
-        + f" (render again with `python -m analysis.bench --render {json_path or 'PATH'} --markdown BENCHMARKS.md`).",
-        "Every figure is the median of repeated timings, all measured in the same run, so the ratios hold on this",
-        "machine; absolute numbers vary about 3x between machines and with load.",
-        "",
-        f"Machine: {m['cpus']} CPU cores ({m['processor']}), {m['platform']}, python {m['python']}, torch {m['torch']}"
-        f" with {m['torch_threads']} intra-op thread(s) (OMP_NUM_THREADS={m['OMP_NUM_THREADS']}), MuJoCo {m['mujoco']},"
-        f" numpy {m['numpy']}; load average at the start {m['load_average']}."
-        + (" `--quick` run: short timings." if r["settings"]["quick"] else ""),
-        "",
-        "## Environments",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        f"Agent steps/s (one agent step = 5 pixel moves = 80 physics steps of 4 ms + 5 belief updates); "
-        f"{r['settings']['num_envs']} envs, {r['settings']['nthread']} rollout threads. The physics limit is bare "
-        "`mujoco.rollout` of the environments' own models.",
-        "",
-        "| preset | physics steps/s | physics limit | single env | vector env, no-op filter "
-        "| vector env, shipped filter | shipped / no-op | no-op / limit | shipped / limit |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for p, lim in r["physics_agent_steps_per_s"].items():
-        lines.append(
-            f"| {p} | {r['physics_steps_per_s'][p]:,.0f} | {lim:,.0f} | {r['single_env_steps_per_s'][p]:,.0f} | "
-            f"{r['vec_env_noop_steps_per_s'][p]:,.0f} | {r['vec_env_steps_per_s'][p]:,.0f} | "
-            f"{q['vec_filter_over_noop'][p]:.2f} | {q['vec_noop_over_physics'][p]:.2f} | "
-            f"{q['vec_filter_over_physics'][p]:.2f} |"
-        )
-    lines += _breakdown_lines(r)
-    lines += [
-        "",
-        "## The filter step and its floor",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        'ms per pixel move of the shipped learned filter (`load_pretrained("tabletop")`: pruned single-tap '
-        "ConvTransition, factorized f_O, likelihood_scale), stepped five moves per `step_moves` call as the "
-        "environments do, next to the fused floor (the same mathematics written directly, index maps "
-        "precomputed; see `analysis.bench.FusedFloor`).",
-        "",
-        "| B | filter step (ms) | fused floor (ms) | step / floor |",
-        "|---|---|---|---|",
-    ]
-    for b in r["filter_step_ms"]:
-        lines.append(
-            f"| {b} | {r['filter_step_ms'][b]:.3f} | {r['filter_floor_ms'][b]:.3f} | "
-            f"{q['filter_step_over_floor'][b]:.2f} |"
-        )
-    lines += [
-        "",
-        "## Learned observation models",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        f"Likelihood maps/s at B = {NUM_ENVS}, five moves per call (the per-update part), and the per-episode "
-        "`encode_image` of the B images (ms); then the whole per-move filter step (prediction, likelihood, "
-        f"normalisation) at B = {r['learned_step_batch']}, the batch size of `analysis.filter_eval`.",
-        "",
-        "| model | maps/s | encode_image (ms) | whole filter step (ms) |",
-        "|---|---|---|---|",
-    ]
-    for name, mps in r["likelihood_maps_per_s"].items():
-        step = r["learned_step_ms"].get(name)
-        lines.append(
-            f"| {name} | {mps:,.0f} | {r['encode_image_ms'][name]:.1f} | {'' if step is None else f'{step:.3f}'} |"
-        )
-    if "learned_unet_over_factorized" in q:
-        lines += ["", f"Whole step, U-Net / factorized: {q['learned_unet_over_factorized']:.1f}x."]
-    lines += particle_markdown(r["particle"], command)
-    lines += [
-        "",
-        f"The whole run took {r['seconds']:.0f} s.",
-        "",
-    ]
-    if "ppo_vs_sb3" in r:
-        from analysis.bench_ppo import markdown_lines
-
-        lines += markdown_lines(r["ppo_vs_sb3"])
-    if baseline is not None:
-        lines += _baseline_table(r, baseline, baseline_path)
-    return "\n".join(lines)
-
-
-def _breakdown_lines(r: dict) -> list[str]:
-    """The shipped filter's share of the vector env's step (runs from before this table have none)."""
-    bd, q = r.get("shipped_breakdown"), r["ratios"]
-    if not bd or "vec_filter_over_noop_ceiling" not in q:
-        return []
-    floor = r["filter_floor_ms"][str(NUM_ENVS)]
-    lines = [
-        "",
-        f"Where the shipped filter's time goes (`analysis.bench.shipped_breakdown`: {NUM_ENVS} envs, random "
-        "actions; the no-op and the shipped vector env timed in turns in a pass of their own, the shipped "
-        "filter's `encode_image` and `step_moves` timed in place). The ceiling is what shipped / no-op "
-        f"would be if the five moves ran at the fused floor ({5 * floor:.2f} ms at B = {NUM_ENVS}) and only "
-        "the image encoding of restarted episodes stayed. The two envs play different episodes (the shipped "
-        "filter's successes end some early), so their physics differ and the two steps' difference is not "
-        "the filter's time alone.",
-        "",
-        "| preset | no-op step (ms) | shipped step (ms) | images encoded per step | encoding (ms per step) "
-        "| five moves (ms per step) | ceiling of shipped / no-op |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for p, b in bd.items():
-        lines.append(
-            f"| {p} | {b['noop_step_ms']:.2f} | {b['vector_step_ms']:.2f} | {b['images_encoded_per_step']:.2f} | "
-            f"{b['encode_ms_per_step']:.2f} | {b['moves_ms_per_step']:.2f} | "
-            f"{q['vec_filter_over_noop_ceiling'][p]:.2f} |"
-        )
-    return lines
-
-
-def particle_markdown(pf: dict, command: str) -> list[str]:
-    """The "Particle filter vs filterpy" section from a run's ``particle`` dict (any layout it has had)."""
-    if "rows" in pf:
-        rows = pf["rows"]
-    else:  # runs from before the B = 64 case: B = 8, keyed by particle count (or one flat count)
-        by_n = pf.get("by_particles") or {str(pf.get("particles", 1000)): pf}
-        rows = [{"filters": pf.get("filters", 8), "particles": int(n), **row} for n, row in by_n.items()]
-    lines = [
-        "",
-        "## Particle filter vs filterpy",
-        "",
-        "```bash",
-        command,
-        "```",
-        "",
-        "One step of B filters (predict: the move with the stay-on-edge rule and the jitter; update: "
-        "likelihood at the particles, normalisation, resampling) by `ParticleFilter`, against a Python loop "
-        "over the filters doing the same with numpy and `filterpy.monte_carlo.systematic_resample` (the loop "
-        "reads the nearest cell's likelihood, ours interpolates four). "
-        + (
-            "Both follow the same random walk over the same random likelihood maps and resample every filter "
-            "at every update; the cases are timed in turns in the same run "
-            "(`analysis.bench.particle_vs_filterpy`)."
-            if "by_particles" in pf
-            else "(A run from before the random-walk workload: every move went north.)"
-        ),
-        "",
-        "| filters (B) | particles per filter | ParticleFilter step (ms) | filterpy loop (ms) | speed-up "
-        "| fraction resampled |",
-        "|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        lines.append(
-            f"| {row['filters']} | {int(row['particles']):,} | {row['particle_update_ms']:.3f} | "
-            f"{row['filterpy_loop_ms']:.3f} | {row['speedup']:.1f}x | "
-            f"{row.get('fraction_resampled', float('nan')):.2f} |"
-        )
-    return lines
-
-
-def _baseline_table(r: dict, base: dict, path: str | None) -> list[str]:
-    """Within-run ratios of this run next to those of an earlier run (``--baseline``): only ratios
-    compare across runs on a shared machine."""
-    qa, qb = r["ratios"], base["ratios"]
-    rows = []
-    for p in r["physics_agent_steps_per_s"]:
-        if p in qb["vec_filter_over_noop"]:
-            rows.append(
-                (
-                    f"{p}: vector env, shipped / no-op filter",
-                    qb["vec_filter_over_noop"][p],
-                    qa["vec_filter_over_noop"][p],
-                )
-            )
-            rows.append(
-                (
-                    f"{p}: vector env, no-op filter / physics limit",
-                    qb["vec_noop_over_physics"][p],
-                    qa["vec_noop_over_physics"][p],
-                )
-            )
-            rows.append(
-                (
-                    f"{p}: vector env, shipped filter / physics limit",
-                    qb["vec_filter_over_physics"][p],
-                    qa["vec_filter_over_physics"][p],
-                )
-            )
-    for b in r["filter_step_ms"]:
-        if b in qb["filter_step_over_floor"]:
-            rows.append(
-                (
-                    f"filter step / fused floor, B = {b}",
-                    qb["filter_step_over_floor"][b],
-                    qa["filter_step_over_floor"][b],
-                )
-            )
-    if "learned_unet_over_factorized" in qa and "learned_unet_over_factorized" in qb:
-        rows.append(
-            (
-                "whole filter step, U-Net / factorized",
-                qb["learned_unet_over_factorized"],
-                qa["learned_unet_over_factorized"],
-            )
-        )
-    rows.append(
-        (
-            "particle update vs filterpy loop (speed-up)",
-            base["particle_vs_filterpy_speedup"],
-            r["particle_vs_filterpy_speedup"],
-        )
-    )
-    out = [
-        "## Before and after the speed work",
-        "",
-        f"The same command on the code before the speed work (`{base['command']}`, JSON `{path}`), run just "
-        "before; each column's ratios come from its own run.",
-        "",
-        "| ratio | before | after |",
-        "|---|---|---|",
-    ]
-    out += [f"| {name} | {a:.2f} | {b:.2f} |" for name, a, b in rows]
-    return [*out, ""]
-
-
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, text.encode())
 
 
 def _read_json(path: Path, flag: str) -> dict:
@@ -914,6 +800,10 @@ class Args:
     """also PPO-Belief training against Stable-Baselines3 PPO (analysis.bench_ppo; pip install -e ".[sb3]")"""
     particle_only: bool = False
     """measure only the particle filter against filterpy (JSON only: no tables, no baseline)"""
+    fidelity: bool = False
+    """also the physical fidelity: finger angles against a 10x slower 1 ms reference (~1 minute; JSON only)"""
+    every_filter: bool = False
+    """also every filter's predict and update against the floor (histogram, particle, Kalman, UKF; JSON only)"""
 
 
 def check_args(args: Args) -> list[str]:
@@ -936,7 +826,10 @@ def check_args(args: Args) -> list[str]:
         not args.particle_only or (args.markdown is None and args.render is None and args.baseline is None),
         "--particle-only writes only --json: the tables need a whole run",
     )
-    require(not (args.particle_only and args.sb3), "--particle-only measures nothing else: drop --sb3")
+    require(
+        not (args.particle_only and (args.sb3 or args.fidelity or args.every_filter)),
+        "--particle-only measures nothing else: drop --sb3, --fidelity and --every-filter",
+    )
     return presets
 
 
@@ -970,6 +863,11 @@ def bench(args: Args) -> int:
         repeats=args.repeats,
         log=lambda s: print(s, flush=True),
     )
+    if args.fidelity:
+        report["fidelity"] = fidelity()
+        print("fidelity:", json.dumps(report["fidelity"]), flush=True)
+    if args.every_filter:
+        report["every_filter"] = every_filter_ms(BATCHES[:2] if args.quick else BATCHES)
     if args.sb3:
         from analysis.bench_ppo import bench_section
 

@@ -67,6 +67,7 @@ from typing import Literal
 
 import numpy as np
 
+from analysis.bench_report import markdown_lines, thread_sentence  # noqa: F401
 from tactile_bayes.cli import UserError, command_line, require, run
 
 SB3_EXTRA = 'pip install -e ".[sb3]"'
@@ -968,54 +969,6 @@ def bench_section(quick: bool = False, log=print) -> dict:
     except SB3MissingError as err:
         log(f"PPO-Belief vs SB3 PPO: skipped ({err})")
         return {"skipped": str(err)}
-
-
-def thread_sentence(result: dict) -> str:
-    """The agents' thread settings and layouts, in words (for the output and BENCHMARKS.md)."""
-    th = result["threads"]
-    layout = "channels-last" if result["ppo_belief_channels_last"] else "torch's default"
-    return (
-        f"Torch threads: PPO-Belief {th['ppo_belief_rollout']} in its rollout and {th['ppo_belief_update']} "
-        f"in its update (its thread policy), SB3 {th['sb3']} throughout (this process's default: "
-        f"{th['process_default']}); PPO-Belief's CNN memory layout: {layout}, SB3's: torch's default."
-    )
-
-
-def markdown_lines(result: dict) -> list[str]:
-    """BENCHMARKS.md's section for a :func:`ppo_throughput` (or :func:`bench_section`) result."""
-    lines = ["## PPO-Belief against Stable-Baselines3 PPO", ""]
-    if "skipped" in result:
-        return lines + [f"Not measured: {result['skipped']}", ""]
-    prof, net, hp = result["profile_median_s_per_iteration"], result["network"], result["hyperparameters"]
-    a, b = prof["ppo_belief"], prof["sb3"]
-    lines += [
-        f"`analysis.bench_ppo`: both train on the same `{result['env_id']}` vector env ({result['scene']}, "
-        f"{hp['num_envs']} envs x {hp['num_steps']} steps per rollout, {hp['update_epochs']} epochs of "
-        f"{hp['num_minibatches']} minibatches, the same hyper-parameters: "
-        f"{'all' if result['hyperparameters_match'] else 'NOT all'} equal) with the same network "
-        f"({net['ppo_belief_parameters']:,} parameters each, the same outputs for the same weights), on the "
-        f"CPU, taking turns one training iteration each in one process. {thread_sentence(result)} Medians "
-        f"over {result['updates']} timed iterations each; steps are the "
-        "transitions each learns from. Load average "
-        f"{result['load_average_start']} at the start, {result['load_average_end']} at the end.",
-        "",
-        "| | PPO-Belief | SB3 PPO | PPO-Belief / SB3 |",
-        "|-|-:|-:|-:|",
-        f"| training steps/s (wall clock) | {result['ppo_belief_sps']:.1f} | {result['sb3_ppo_sps']:.1f} | "
-        f"{result['ppo_vs_sb3_speedup']:.2f}x (paired {result['median_paired_speedup']:.2f}x) |",
-        f"| training steps per CPU second | {result['ppo_belief_cpu_sps']:.1f} | "
-        f"{result['sb3_ppo_cpu_sps']:.1f} | {result['ppo_vs_sb3_cpu_speedup']:.2f}x |",
-        f"| s per iteration (wall / CPU): env `step` | {a['env_s']:.2f} / {a['env_cpu_s']:.2f} | "
-        f"{b['env_s']:.2f} / {b['env_cpu_s']:.2f} | |",
-        f"| s per iteration (wall / CPU): rest of the rollout | {a['rollout_other_s']:.2f} / "
-        f"{a['rollout_other_cpu_s']:.2f} | {b['rollout_other_s']:.2f} / {b['rollout_other_cpu_s']:.2f} | |",
-        f"| s per iteration (wall / CPU): update | {a['update_s']:.2f} / {a['update_cpu_s']:.2f} | "
-        f"{b['update_s']:.2f} / {b['update_cpu_s']:.2f} | |",
-        "",
-        f"Issue 11's target, {result['target_speedup']}x: {'met' if result['meets_target'] else 'not met'}.",
-        "",
-    ]
-    return lines
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from analysis import bench
+from analysis import bench, bench_report
 
 KEYS = (
     "physics_agent_steps_per_s",
@@ -147,7 +147,7 @@ def test_markdown_renders_a_particle_section_of_an_earlier_layout():
             }
         },
     }
-    lines = bench.particle_markdown(old, "python -m analysis.bench")
+    lines = bench_report.particle_markdown(old, "python -m analysis.bench")
     assert "| 8 | 1,000 | 1.056 | 3.896 | 3.7x | 1.00 |" in lines
 
 

@@ -39,7 +39,7 @@ The world (all lengths in metres, the table top at ``z = 0``, the view centred o
 
 Physics: implicitfast integrator, :data:`TIMESTEP` = 4 ms, :data:`SUBSTEPS_PER_MOVE` = 16 steps per
 one-pixel move (64 ms, i.e. 0.14 m/s at the hand's plane; the real robot swept ~2 cm/s), one reading
-sample per step. ``benchmarks/bench_envs.py --fidelity`` compares the finger angles along sweeps over
+sample per step. ``python -m analysis.bench --fidelity`` compares the finger angles along sweeps over
 primitives with a reference run 10x slower at a 1 ms step; ``tests/test_envs_physics.py`` checks that
 the readings are ~0 in free space and large on contact.
 """
