@@ -226,6 +226,25 @@ def restore_training_state(ckpt: dict | None, model, optimizer, rng) -> tuple[in
     return int(ckpt["update"]) + 1, int(ckpt["global_step"]), float(ckpt["wall_time"])
 
 
+def training_state(args, agent_name: str, ckpt: dict | None, build_model, device, *, num_updates: int,
+                   batch_size: int):  # fmt: skip
+    """``(model, optimizer, rng, session)`` of a training session: the network ``build_model()`` made under
+    ``torch.manual_seed(args.seed)`` on ``device`` (its parameters channels-last with ``--channels-last``:
+    every conv then runs its channels-last kernel), its Adam optimiser, the numpy generator of the
+    minibatches, all three restored from ``ckpt`` where resuming, and the :class:`Session`."""
+    torch.manual_seed(args.seed)
+    model = build_model().to(device)
+    if args.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
+    optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
+    rng = np.random.default_rng(args.seed)
+    start_update, global_step, wall_before = restore_training_state(ckpt, model, optimizer, rng)
+    run = Session(args, agent_name, ckpt, num_updates=num_updates, batch_size=batch_size,
+                  start_update=start_update, global_step=global_step, wall_before=wall_before)  # fmt: skip
+    return model, optimizer, rng, run
+
+
 # ---------------------------------------------------------------------------------------------------
 # The exported policy: JSON config + safetensors, checksummed
 

@@ -75,11 +75,13 @@ from agents import common  # noqa: E402
 from agents.ppo_core import (  # noqa: E402, F401  (compute_gae, scored_ends, ppo_loss: importable from here)
     ENCODERS,
     LossTerms,
+    Rollout,
     TrainedPolicy,
     compute_gae,
     gradient_step,
     input_channels,
     layer_init,
+    minibatch_step,
     obs_to_tensor,
     ppo_loss,
     scored_ends,
@@ -296,16 +298,15 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
         config = common.policy_config(args, num_actions, channels, transform, agent_name)
         config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
 
-        torch.manual_seed(args.seed)
-        model = Agent(len(channels), num_actions, args.encoder).to(device)
-        if args.channels_last:  # the parameters' layout only: every conv then runs its channels-last kernel
-            model = model.to(memory_format=torch.channels_last)
-        # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
-        optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
-        rng = np.random.default_rng(args.seed)
-        start_update, global_step, wall_before = common.restore_training_state(ckpt, model, optimizer, rng)
-        run = common.Session(args, agent_name, ckpt, num_updates=num_updates, batch_size=T * B,
-                             start_update=start_update, global_step=global_step, wall_before=wall_before)  # fmt: skip
+        model, optimizer, rng, run = common.training_state(
+            args,
+            agent_name,
+            ckpt,
+            lambda: Agent(len(channels), num_actions, args.encoder),
+            device,
+            num_updates=num_updates,
+            batch_size=T * B,
+        )
 
         def make_policy(seed):
             return FeedForwardPolicy(model, config, device=device, seed=seed)
@@ -314,57 +315,40 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
             obs_buf = torch.zeros((T, B, 64, 64, len(channels)), device=device).permute(0, 1, 4, 2, 3)
         else:
             obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
-        actions = torch.zeros((T, B), dtype=torch.long, device=device)
-        logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
-        terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
-        valid = torch.zeros((T, B), dtype=torch.bool, device=device)
-        ep_ret, ep_len = np.zeros(B), np.zeros(B, np.int64)
-        next_obs, pending = None, np.zeros(B, bool)
+        buf, next_obs = Rollout(T, B, device), None
 
-        for update in range(start_update, num_updates + 1):
+        for update in range(run.start_update, num_updates + 1):
             if (update - 1) % args.checkpoint_every == 0 or next_obs is None:
                 # a checkpoint boundary: training episodes restart from (seed, update), so a resumed run
                 # sees exactly the episodes an uninterrupted one does
                 obs_np, _ = train_env.reset(seed=common.episode_seed(args.seed, update))
                 next_obs = obs_to_tensor(obs_np, channels, transform, device)
-                pending[:] = False
-                ep_ret[:], ep_len[:] = 0.0, 0
+                buf.restart()
             if args.anneal_lr:
                 optimizer.param_groups[0]["lr"] = (1.0 - (update - 1.0) / num_updates) * args.learning_rate
 
             # the rollout: T steps of every sub-environment
             for t in range(T):
                 obs_buf[t] = next_obs
-                valid[t] = torch.as_tensor(~pending, device=device)
                 with torch.inference_mode():
                     action, logprob, _, value = model.get_action_and_value(next_obs)
-                actions[t], logprobs[t], values[t] = action, logprob, value
+                buf.actions[t], buf.logprobs[t], buf.values[t] = action, logprob, value
                 obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
-                live = ~pending  # a pending row's step was the autoreset after its done: no transition
-                run.global_step += int(live.sum())
-                run.steps += B
-                rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
-                term, trunc = scored_ends(term, trunc, args.bootstrap_truncation)
-                terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
-                truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
                 next_obs = obs_to_tensor(obs_np, channels, transform, device)
-                ep_ret += np.where(live, r, 0.0)
-                ep_len += live
-                pending = (term | trunc) & live
-                run.episode_ends(pending, info, ep_ret, ep_len)
+                live, buf.pending = buf.store(t, r, term, trunc, args.bootstrap_truncation)
+                run.global_step, run.steps = run.global_step + int(live.sum()), run.steps + B
+                run.episode_ends(buf.pending, info, buf.ep_ret, buf.ep_len)
 
             # GAE
             with torch.inference_mode():
                 next_value = model.get_value(next_obs)
-            advantages, returns = compute_gae(
-                rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
-            )
+            advantages, returns = buf.gae(next_value, args.gamma, args.gae_lambda)
 
             # the PPO update: epochs of shuffled minibatches over the rollout's valid steps
-            idx_valid = torch.flatten(valid).nonzero().squeeze(-1).cpu().numpy()
+            idx_valid = torch.flatten(buf.valid).nonzero().squeeze(-1).cpu().numpy()
             b_obs = obs_buf.reshape((-1, len(channels), 64, 64))
-            b_logprobs, b_actions = logprobs.reshape(-1), actions.reshape(-1)
-            b_adv, b_ret, b_val = advantages.reshape(-1), returns.reshape(-1), values.reshape(-1)
+            b_logprobs, b_actions = buf.logprobs.reshape(-1), buf.actions.reshape(-1)
+            b_adv, b_ret, b_val = advantages.reshape(-1), returns.reshape(-1), buf.values.reshape(-1)
             clipfracs, loss_terms = [], LossTerms.zeros()
             torch.set_num_threads(update_threads)  # no env runs during the update: it may have the cores
             for _epoch in range(args.update_epochs):
@@ -376,10 +360,8 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
                     _, newlogprob, entropy, newvalue = model.get_action_and_value(
                         b_obs[mb_t], b_actions[mb_t]
                     )
-                    loss, loss_terms = ppo_loss(args, newlogprob, entropy, newvalue, b_logprobs[mb_t],
-                                                b_adv[mb_t], b_ret[mb_t], b_val[mb_t])  # fmt: skip
-                    clipfracs.append(loss_terms.clipfrac)
-                    gradient_step(model, optimizer, loss, args.max_grad_norm)
+                    loss_terms = minibatch_step(args, model, optimizer, clipfracs, newlogprob, entropy, newvalue,
+                                                b_logprobs[mb_t], b_adv[mb_t], b_ret[mb_t], b_val[mb_t])  # fmt: skip
                 if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                     break
             torch.set_num_threads(args.torch_threads)

@@ -200,6 +200,52 @@ def gradient_step(model: nn.Module, optimizer: torch.optim.Optimizer, loss, max_
     optimizer.step()
 
 
+class Rollout:
+    """The ``(T, B)`` buffers a PPO rollout fills (actions, log-probabilities, values, rewards, the scored
+    ends, the valid mask) and its episodes' running returns and lengths. ``pending[i]``: sub-environment
+    ``i``'s last step was a done, so its next step is the autoreset step (no transition)."""
+
+    def __init__(self, T: int, B: int, device):
+        self.device = device
+        self.actions = torch.zeros((T, B), dtype=torch.long, device=device)
+        self.logprobs, self.values, self.rewards = (torch.zeros((T, B), device=device) for _ in range(3))
+        self.terms, self.truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
+        self.valid = torch.zeros((T, B), dtype=torch.bool, device=device)
+        self.ep_ret, self.ep_len = np.zeros(B), np.zeros(B, np.int64)
+        self.pending = np.zeros(B, bool)
+
+    def restart(self) -> None:
+        """After a reset of every sub-environment (a checkpoint boundary)."""
+        self.pending[:] = False
+        self.ep_ret[:], self.ep_len[:] = 0.0, 0
+
+    def store(self, t: int, r, term, trunc, bootstrap_truncation: bool):
+        """Step ``t``'s reward and ends; returns ``(live, done)``: the rows that carried a transition, and
+        those whose episode ended on it (``pending`` is the caller's to move on)."""
+        live = ~self.pending  # a pending row's step was the autoreset after its done: no transition
+        self.valid[t] = torch.as_tensor(live, device=self.device)
+        self.rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=self.device)
+        term, trunc = scored_ends(term, trunc, bootstrap_truncation)
+        self.terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=self.device)
+        self.truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=self.device)
+        self.ep_ret += np.where(live, r, 0.0)
+        self.ep_len += live
+        return live, (term | trunc) & live
+
+    def gae(self, next_value, gamma: float, gae_lambda: float):
+        return compute_gae(self.rewards, self.values, next_value, self.terms, self.truncs, self.valid, gamma,
+                           gae_lambda)  # fmt: skip
+
+
+def minibatch_step(args, model, optimizer, clipfracs: list, newlogprob, entropy, newvalue, *old) -> LossTerms:
+    """One minibatch's :func:`ppo_loss` (``old``: its old log-probabilities, advantages, returns, old values)
+    and gradient step; its clip fraction is appended to ``clipfracs``."""
+    loss, terms = ppo_loss(args, newlogprob, entropy, newvalue, *old)
+    clipfracs.append(terms.clipfrac)
+    gradient_step(model, optimizer, loss, args.max_grad_norm)
+    return terms
+
+
 # ---------------------------------------------------------------------------------------------------
 # What a trained PPO network needs to act as a policy
 

@@ -41,17 +41,15 @@ import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
 
 from agents import common  # noqa: E402
-from agents.ppo_core import (  # noqa: E402  # noqa: E402
+from agents.ppo_core import (  # noqa: E402
     ENCODERS,
     LossTerms,
+    Rollout,
     TrainedPolicy,
-    compute_gae,
-    gradient_step,
     input_channels,
     layer_init,
+    minibatch_step,
     obs_to_tensor,
-    ppo_loss,
-    scored_ends,
 )
 from tactile_bayes.cli import ArgumentError, call  # noqa: E402
 
@@ -360,16 +358,15 @@ def train(args: Args) -> dict:
         config["tactile_shape"] = list(tactile_shape)
         config["update_threads_used"] = update_threads  # what --update-threads 0 meant on this machine
 
-        torch.manual_seed(args.seed)
-        model = build_agent(config).to(device)
-        if args.channels_last:  # the encoder's convs run their channels-last kernels (see ppo_belief.py)
-            model = model.to(memory_format=torch.channels_last)
-        # foreach: each step is a few list ops instead of a Python loop over the parameters (the same bits)
-        optimizer = torch.optim.Adam(model.parameters(), lr=args.learning_rate, eps=1e-5, foreach=True)
-        rng = np.random.default_rng(args.seed)
-        start_update, global_step, wall_before = common.restore_training_state(ckpt, model, optimizer, rng)
-        run = common.Session(args, AGENT_NAME, ckpt, num_updates=num_updates, batch_size=T * B,
-                             start_update=start_update, global_step=global_step, wall_before=wall_before)  # fmt: skip
+        model, optimizer, rng, run = common.training_state(
+            args,
+            AGENT_NAME,
+            ckpt,
+            lambda: build_agent(config),
+            device,
+            num_updates=num_updates,
+            batch_size=T * B,
+        )
 
         def make_policy(seed):
             return RecurrentPolicy(model, config, device=device, seed=seed)
@@ -378,19 +375,13 @@ def train(args: Args) -> dict:
         tac_buf = torch.zeros((T, B, *tactile_shape), device=device)
         prev_buf = torch.zeros((T, B), dtype=torch.long, device=device)
         start_buf = torch.zeros((T, B), dtype=torch.bool, device=device)
-        actions = torch.zeros((T, B), dtype=torch.long, device=device)
-        logprobs, values, rewards = (torch.zeros((T, B), device=device) for _ in range(3))
-        terms, truncs = torch.zeros((T, B), device=device), torch.zeros((T, B), device=device)
-        valid = torch.zeros((T, B), dtype=torch.bool, device=device)
-        ep_ret, ep_len = np.zeros(B), np.zeros(B, np.int64)
-        obs_np, pending = None, np.zeros(B, bool)
+        buf, obs_np = Rollout(T, B, device), None
 
-        for update in range(start_update, num_updates + 1):
+        for update in range(run.start_update, num_updates + 1):
             if (update - 1) % args.checkpoint_every == 0 or obs_np is None:
                 # a checkpoint boundary: training episodes restart from (seed, update), the GRU from zeros
                 obs_np, _ = train_env.reset(seed=common.episode_seed(args.seed, update))
-                pending[:] = False
-                ep_ret[:], ep_len[:] = 0.0, 0
+                buf.restart()
                 hidden = torch.zeros((1, B, args.gru_hidden), device=device)
                 prev_action = torch.full((B,), num_actions, dtype=torch.long, device=device)
                 episode_start = torch.ones(B, dtype=torch.bool, device=device)
@@ -409,28 +400,18 @@ def train(args: Args) -> dict:
                     prev_action,
                     episode_start,
                 )
-                valid[t] = torch.as_tensor(~pending, device=device)
                 with torch.inference_mode():
                     action, logprob, _, value, hidden = model.get_action_and_value(
                         images, tactile, prev_action, hidden, episode_start
                     )
-                actions[t], logprobs[t], values[t] = action, logprob, value
+                buf.actions[t], buf.logprobs[t], buf.values[t] = action, logprob, value
                 obs_np, r, term, trunc, info = train_env.step(action.cpu().numpy())
-                live = ~pending  # a pending row's step was the autoreset after its done: no transition
-                run.global_step += int(live.sum())
-                run.steps += B
-                rewards[t] = torch.as_tensor(np.where(live, r, 0.0), dtype=torch.float32, device=device)
-                term, trunc = scored_ends(term, trunc, args.bootstrap_truncation)
-                terms[t] = torch.as_tensor(term & live, dtype=torch.float32, device=device)
-                truncs[t] = torch.as_tensor(trunc & live, dtype=torch.float32, device=device)
-                ep_ret += np.where(live, r, 0.0)
-                ep_len += live
-                done = (term | trunc) & live
-                run.episode_ends(done, info, ep_ret, ep_len)
+                live, done = buf.store(t, r, term, trunc, args.bootstrap_truncation)
+                run.global_step, run.steps = run.global_step + int(live.sum()), run.steps + B
+                run.episode_ends(done, info, buf.ep_ret, buf.ep_len)
                 # the observation after an autoreset step is the first of a new episode
-                episode_start = torch.as_tensor(pending, device=device)
-                prev_action = action
-                pending = done
+                episode_start = torch.as_tensor(buf.pending, device=device)
+                prev_action, buf.pending = action, done
 
             # GAE
             with torch.inference_mode():
@@ -438,9 +419,7 @@ def train(args: Args) -> dict:
                 tactile = torch.as_tensor(obs_np["tactile"], dtype=torch.float32, device=device)
                 nxt_prev = torch.where(episode_start, num_actions, prev_action)
                 next_value = model.get_value(images, tactile, nxt_prev, hidden, episode_start)
-            advantages, returns = compute_gae(
-                rewards, values, next_value, terms, truncs, valid, args.gamma, args.gae_lambda
-            )
+            advantages, returns = buf.gae(next_value, args.gamma, args.gae_lambda)
 
             # the PPO update: minibatches of whole environments' sequences, replayed from initial_hidden
             envs_per_mb = B // args.num_minibatches
@@ -452,7 +431,7 @@ def train(args: Args) -> dict:
                     mb_envs = torch.as_tensor(
                         env_order[k * envs_per_mb : (k + 1) * envs_per_mb], device=device
                     )
-                    m = valid[:, mb_envs].reshape(-1)
+                    m = buf.valid[:, mb_envs].reshape(-1)
                     if not m.any():
                         continue
                     _, newlogprob, entropy, newvalue, _ = model.get_action_and_value(
@@ -461,17 +440,14 @@ def train(args: Args) -> dict:
                         prev_buf[:, mb_envs].reshape(-1),
                         initial_hidden[:, mb_envs],
                         start_buf[:, mb_envs].reshape(-1),
-                        actions[:, mb_envs].reshape(-1),
+                        buf.actions[:, mb_envs].reshape(-1),
                     )
                     # (T, B) buffers -> this minibatch's valid steps, in the order of its sequences
                     old_logp, adv, ret, old_val = (
-                        x[:, mb_envs].reshape(-1)[m] for x in (logprobs, advantages, returns, values)
+                        x[:, mb_envs].reshape(-1)[m] for x in (buf.logprobs, advantages, returns, buf.values)
                     )
-                    loss, loss_terms = ppo_loss(
-                        args, newlogprob[m], entropy[m], newvalue[m], old_logp, adv, ret, old_val
-                    )
-                    clipfracs.append(loss_terms.clipfrac)
-                    gradient_step(model, optimizer, loss, args.max_grad_norm)
+                    loss_terms = minibatch_step(args, model, optimizer, clipfracs, newlogprob[m], entropy[m],
+                                                newvalue[m], old_logp, adv, ret, old_val)  # fmt: skip
                 if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                     break
             torch.set_num_threads(args.torch_threads)
