@@ -29,7 +29,7 @@ AGENTS = {
 TRAINED = tuple(a for a, spec in AGENTS.items() if spec["script"] is not None)
 WEIGHTLESS = tuple(a for a, spec in AGENTS.items() if spec["script"] is None)
 ONLY_TASKS = {a: spec["tasks"] for a, spec in AGENTS.items() if spec["tasks"] != tuple(TASK_IDS)}
-SHIPPED_POLICIES = tuple(f"{a}-{t}" for a in TRAINED for t in ("localization", "navigation", "drawer"))
+SHIPPED_POLICIES = tuple(f"{a}-{t}" for a in TRAINED for t in AGENTS[a]["tasks"])
 
 Agent = Literal[tuple(AGENTS)]
 Task = Literal[tuple(TASK_IDS)]

@@ -432,3 +432,11 @@ def test_navigation_goals_are_reachable_on_the_five_pixel_lattice_and_otherwise_
 def test_impossible_settings_are_refused_before_training(flag, value, message, tmp_path):
     with pytest.raises(ValueError, match=message):
         pb.main([flag, value, "--output-dir", str(tmp_path / "x")])
+
+
+@pytest.mark.parametrize("flag", ["--bench-encoders", "--belief-transform=log"])
+def test_ppo_gru_has_no_flag_it_would_ignore(flag, capsys):
+    """PPO-GRU has its own Args: PPO-Belief's encoder benchmark and belief transform are not its flags."""
+    with pytest.raises(SystemExit) as exit_info:
+        ppo_gru.main([flag])
+    assert exit_info.value.code == 2

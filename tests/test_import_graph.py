@@ -14,10 +14,11 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from agents.registry import AGENTS
+
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("tactile_bayes", "envs", "agents", "analysis", "paper_figures")
-AGENT_FILES = {f"agents.{n}" for n in ("ppo_belief", "ppo_gru", "ppo_predict", "random_belief", "greedy_belief",
-                                        "scripted")}  # fmt: skip
+AGENT_FILES = {f"agents.{name.replace('-', '_')}" for name in AGENTS}
 ALLOWED_AGENT_IMPORTS = {("agents.ppo_predict", "agents.ppo_belief")}
 
 
