@@ -107,13 +107,14 @@ def test_bad_margins_are_named(value, error, match):
 
 def test_the_agents_refuse_a_margin_on_the_drawer():
     import agents.ppo_belief as pb
+    from agents import common
     from tactile_bayes.cli import ArgumentError
 
     with pytest.raises(ArgumentError, match="--start-margin"):
-        pb.check_args(pb.Args(task="drawer", start_margin=4))
+        common.check_args(pb.Args(task="drawer", start_margin=4))
     with pytest.raises(ArgumentError, match="--start-margin"):
-        pb.check_args(pb.Args(start_margin=40))
-    pb.check_args(pb.Args(start_margin=16))
+        common.check_args(pb.Args(start_margin=40))
+    common.check_args(pb.Args(start_margin=16))
 
 
 @pytest.mark.parametrize("env_id", ["TactileLocalization-v0", "TactileNavigation-v0"])
@@ -141,3 +142,18 @@ def test_known_start_with_exact_motion_keeps_the_belief_on_the_true_pixel(env_id
 def test_known_start_must_be_a_bool():
     with pytest.raises(TypeError, match="known_start: expected a bool"):
         envs.make_vec("TactileLocalization-v0", 1, filter="uniform", known_start="yes")
+
+
+def test_evaluation_plays_each_agent_on_its_own_start_square(capsys):
+    # weightless agents: the env's default square; a shipped policy whose config predates the option: the
+    # whole image it learned on; an explicit --start-margin: that
+    import analysis.evaluate as ev
+
+    def margin(argv):
+        tail = " --task localization --episodes 2 --seed 5 --num-envs 2 --no-progress"
+        return ev.main((argv + tail).split())["start_margin"]
+
+    assert margin("--agent random-belief") == 16
+    assert margin("--agent ppo-belief") == 0  # agents/pretrained/ppo-belief-localization: trained on the whole image
+    assert margin("--agent random-belief --start-margin 4") == 4
+    capsys.readouterr()
