@@ -510,6 +510,9 @@ class Core:
             if i in errors:
                 truncated[i] = True
                 info["sim_error"] = errors[i]
+                # no outcome was judged (reward 0): the row still holds its last state, which right after
+                # a reset may look like a success (the estimate or the goal on the start pixel)
+                info["is_success"] = False
             elif i in paths:
                 p, mv, inside = paths[i]
                 row.tactile = tactile[i]
