@@ -94,6 +94,17 @@ def production(rollout, gamma, lam, dtype=torch.float64):
     return adv.numpy(), ret.numpy()
 
 
+def assert_close(got, ref, atol, what="advantages"):
+    """``got`` within ``atol`` of ``ref`` everywhere, or one line naming the worst entry (``(t, b)``)."""
+    got, ref = np.asarray(got), np.asarray(ref)
+    err = np.abs(got - ref)
+    at = np.unravel_index(int(err.argmax()), err.shape)
+    assert err.max() <= atol, (
+        f"{what}: production {got[at]:.6g} != reference {ref[at]:.6g} at {tuple(int(i) for i in at)}, "
+        f"{int((err > atol).sum())} of {err.size} entries off"
+    )
+
+
 # -- GAE ------------------------------------------------------------------------------------------
 
 
@@ -121,12 +132,12 @@ def test_gae_matches_the_per_episode_sum_on_random_rollouts(seed):
     rollout = random_rollout(rng, T, B)
     adv, ret = production(rollout, gamma, lam)
     ref_adv, ref_ret = reference_gae(*rollout, gamma, lam)
-    np.testing.assert_allclose(adv, ref_adv, rtol=0, atol=1e-10)
-    np.testing.assert_allclose(ret, ref_ret, rtol=0, atol=1e-10)
+    assert_close(adv, ref_adv, 1e-10)
+    assert_close(ret, ref_ret, 1e-10, "returns")
     # float32, as the agents store their buffers
     adv32, ret32 = production(rollout, gamma, lam, dtype=torch.float32)
-    np.testing.assert_allclose(adv32, ref_adv, rtol=0, atol=1e-4)
-    np.testing.assert_allclose(ret32, ref_ret, rtol=0, atol=1e-4)
+    assert_close(adv32, ref_adv, 1e-4, "float32 advantages")
+    assert_close(ret32, ref_ret, 1e-4, "float32 returns")
 
 
 def test_gae_on_many_ends_a_long_rollout_and_a_batch_of_columns():
@@ -135,8 +146,7 @@ def test_gae_on_many_ends_a_long_rollout_and_a_batch_of_columns():
     _, _, _, term, trunc, valid = rollout
     assert term.sum() > 50 and trunc.sum() > 50 and (~valid).sum() > 100  # every kind of row, many times
     for gamma, lam in ((0.99, 0.95), (0.9, 0.5)):
-        np.testing.assert_allclose(production(rollout, gamma, lam)[0], reference_gae(*rollout, gamma, lam)[0],
-                                   rtol=0, atol=1e-10)  # fmt: skip
+        assert_close(production(rollout, gamma, lam)[0], reference_gae(*rollout, gamma, lam)[0], 1e-10)
 
 
 def test_advantages_stop_at_every_episode_end_and_autoreset_rows_carry_nothing():
@@ -161,14 +171,18 @@ def test_advantages_stop_at_every_episode_end_and_autoreset_rows_carry_nothing()
             nv2[b] += 1.0
             r2[~valid] = 0.0  # the agents' loop stores 0 there; the next test checks it would not matter
             adv2, _ = production((r2, v2, nv2, term, trunc, valid), gamma, lam)
-            np.testing.assert_allclose(adv2[: t + 1, b], base[: t + 1, b], rtol=0, atol=1e-12)
+            assert_close(
+                adv2[: t + 1, b], base[: t + 1, b], 1e-12, "steps up to an end, after a change past it"
+            )
             # the value after the end (the final observation's): a truncation bootstraps from it, a
             # termination ignores it
             v3 = values.copy()
             v3[t + 1, b] += 10.0
             adv3, _ = production((rewards, v3, next_value, term, trunc, valid), gamma, lam)
             if term[t, b]:
-                np.testing.assert_allclose(adv3[: t + 1, b], base[: t + 1, b], rtol=0, atol=1e-12)
+                assert_close(
+                    adv3[: t + 1, b], base[: t + 1, b], 1e-12, "a terminated episode, after V(s') changed"
+                )
                 checked["term"] += 1
             else:
                 ep = t  # the episode's first step: back to the previous end or autoreset row
@@ -176,13 +190,13 @@ def test_advantages_stop_at_every_episode_end_and_autoreset_rows_carry_nothing()
                     ep -= 1
                 expected = base[: t + 1, b].copy()
                 expected[ep : t + 1] += 10.0 * gamma * (gamma * lam) ** (t - np.arange(ep, t + 1))
-                np.testing.assert_allclose(adv3[: t + 1, b], expected, rtol=0, atol=1e-9)
+                assert_close(adv3[: t + 1, b], expected, 1e-9, "a truncated episode, after V(s') changed")
                 checked["trunc"] += 1
         for t in np.flatnonzero(~valid[:, b]):
             r4 = rewards.copy()
             r4[t, b] = 5.0  # whatever an autoreset row's reward were, it is no transition
             adv4, ret4 = production((r4, values, next_value, term, trunc, valid), gamma, lam)
-            np.testing.assert_allclose(adv4, base, rtol=0, atol=1e-12)
+            assert_close(adv4, base, 1e-12, "after an autoreset row's reward changed")
             assert ret4[t, b] == values[t, b]
             checked["autoreset"] += 1
     assert min(checked.values()) >= 5, checked
@@ -194,8 +208,7 @@ def test_the_chain_of_advantages_stops_at_an_end_even_without_an_autoreset_row()
     rng = np.random.default_rng(11)
     rollout = random_rollout(rng, 40, 6, p_end=0.3, autoreset=False)
     assert rollout[5].all() and (rollout[3] | rollout[4]).sum() > 20
-    np.testing.assert_allclose(production(rollout, 0.9, 0.9)[0], reference_gae(*rollout, 0.9, 0.9)[0],
-                               rtol=0, atol=1e-10)  # fmt: skip
+    assert_close(production(rollout, 0.9, 0.9)[0], reference_gae(*rollout, 0.9, 0.9)[0], 1e-10)
 
 
 def test_without_truncation_bootstrapping_truncations_score_as_terminations():
@@ -204,7 +217,7 @@ def test_without_truncation_bootstrapping_truncations_score_as_terminations():
     t2, tr2 = scored_ends(term, trunc, False)
     got, _ = production((rewards, values, next_value, t2, tr2, valid), 0.9, 0.95)
     ref, _ = reference_gae(rewards, values, next_value, term | trunc, np.zeros_like(trunc), valid, 0.9, 0.95)
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10)
+    assert_close(got, ref, 1e-10)
 
 
 # -- the PPO loss on a tiny batch, by hand ------------------------------------------------------------

@@ -158,7 +158,8 @@ class Recorder:
 
     def start(self):
         self.rewards = [[] for _ in range(self.n)]
-        self.pending = np.zeros(self.n, bool)
+        self.pending = np.zeros(self.n, bool)  # the next step is the autoreset step
+        self.fresh = np.ones(self.n, bool)  # the next step is an episode's first
 
     def record(self, r, term, trunc, rows: list[dict]):
         for i in range(self.n):
@@ -176,6 +177,7 @@ class Recorder:
                     }
                 )
                 self.rewards[i] = []
+        self.fresh = self.pending.copy()
         self.pending = np.asarray(term, bool) | np.asarray(trunc, bool)
 
 
@@ -314,7 +316,9 @@ class Script:
             if self.tap.rec.pending[i]:
                 continue  # the autoreset step ignores the action
             info = self.tap.rows[i]
-            if self.plans[i] is None or episode_start[i]:
+            # episode starts as the recorded stream shows them (not evaluate's episode_start, so that an
+            # accounting bug in evaluate cannot change the episodes)
+            if self.plans[i] is None or self.tap.rec.fresh[i]:
                 self.plans[i] = self.plan(i, info)
             out[i] = self.action(i, info)
         return out
@@ -385,7 +389,10 @@ def check_episodes(task, episodes):
         info, rewards = ep["info"], ep["rewards"]
         total = sum(rewards)
         assert total in (0.0, 1.0) and all(r == 0.0 for r in rewards[:-1]), rewards
-        assert bool(info["is_success"]) == (total == 1.0), (end_kind(ep), info, rewards)
+        where = {k: info[k].tolist() for k in ("pixel", "estimate", "goal") if k in info}
+        assert bool(info["is_success"]) == (total == 1.0), (
+            f"{end_kind(ep)} end: is_success {bool(info['is_success'])} with episodic reward {total} {where}"
+        )
         kind = end_kind(ep)
         ends[kind] += 1
         if kind == "success":
@@ -406,19 +413,24 @@ def check_evaluation(result, episodes):
     rewards = np.array([sum(ep["rewards"]) for ep in episodes])
     success = np.array([bool(ep["info"]["is_success"]) for ep in episodes])
     lengths = [len(ep["rewards"]) for ep in episodes]
-    assert result["episodes"] == len(episodes)
-    assert result["success_rate"] == pytest.approx(success.mean(), abs=1e-12)
-    assert result["success_rate"] == pytest.approx(rewards.mean(), abs=1e-12)
-    assert result["success_rate"] == pytest.approx(result["mean_reward"] / 100, abs=1e-12)
-    assert result["mean_length"] == pytest.approx(np.mean(lengths), abs=1e-12)
+    assert result["episodes"] == len(episodes), "episodes"
+    assert result["success_rate"] == pytest.approx(success.mean(), abs=1e-12), "success_rate vs is_success"
+    assert result["success_rate"] == pytest.approx(rewards.mean(), abs=1e-12), (
+        "success_rate vs episodic reward"
+    )
+    assert result["success_rate"] == pytest.approx(result["mean_reward"] / 100, abs=1e-12), (
+        "mean_reward / 100"
+    )
+    assert result["mean_length"] == pytest.approx(np.mean(lengths), abs=1e-12), "mean_length"
     kinds = [end_kind(ep) for ep in episodes]
     ends = {
         "success": kinds.count("success"),
         "failure": kinds.count("left") + kinds.count("failure"),
         "truncation": kinds.count("horizon") + kinds.count("sim_error"),
     }
-    assert result["end_frequency"] == pytest.approx(
-        {k: v / len(episodes) for k, v in ends.items()}, abs=1e-12
+    expected = {k: v / len(episodes) for k, v in ends.items()}
+    assert result["end_frequency"] == pytest.approx(expected, abs=1e-12), (
+        f"end_frequency, expected {expected}"
     )
 
 
