@@ -40,6 +40,9 @@ PRETRAINED_TESTS = (
 DRAWER_TESTS = ("tests/test_task_definitions.py", "tests/test_envs_drawer.py")
 METRIC_TESTS = ("tests/test_summarise.py", "tests/test_metrics.py")
 SHIPPED_TESTS = ("tests/test_shipped_filter.py",)
+PPO_MATHS_TESTS = ("tests/test_ppo_maths.py",)
+SUCCESS_TESTS = ("tests/test_success_reward.py", "tests/test_task_definitions.py", "tests/test_envs_api.py")
+EVALUATE_TESTS = ("tests/test_success_reward.py", "tests/test_evaluate.py")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,7 +147,10 @@ MUTANTS = (
     Mutant(
         "image_edge_off_by_one",
         "envs/core/pipeline.py",
-        ((r"inside = \(\(p >= 0\) & \(p < n\)\)", "inside = ((p >= 0) & (p <= n))"),),
+        (
+            (r"inside = \(\(p >= 0\) & \(p < n\)\)", "inside = ((p >= 0) & (p <= n))"),
+            (r"inside = \(\(path >= 0\) & \(path < n\)\)", "inside = ((path >= 0) & (path <= n))"),
+        ),
         ENV_TESTS,
         "column/row 64 counted as on the image",
     ),
@@ -180,6 +186,196 @@ MUTANTS = (
         SHIPPED_TESTS,
         "a miscalibrated shipped filter (config edited, weights intact)",
     ),
+    # -- issue 29: GAE, the PPO loss, reported success, evaluation accounting ---------------------------
+    Mutant(
+        "gae_truncation_not_bootstrapped",
+        "agents/ppo_belief.py",
+        (
+            (
+                r"nonterminal = 1\.0 - terminated\[t\]\n",
+                "nonterminal = (1.0 - terminated[t]) * (1.0 - truncated[t])\n",
+            ),
+        ),
+        PPO_MATHS_TESTS,
+        "a truncated step scored like a terminated one (no gamma V(s'))",
+    ),
+    Mutant(
+        "gae_without_lambda",
+        "agents/ppo_belief.py",
+        ((r"delta \+ gamma \* gae_lambda \* cont \* lastgaelam", "delta + gamma * cont * lastgaelam"),),
+        PPO_MATHS_TESTS,
+        "the advantage chain decays by gamma, not gamma * lambda",
+    ),
+    Mutant(
+        "gae_chain_runs_through_truncation",
+        "agents/ppo_belief.py",
+        ((r"cont = \(1\.0 - terminated\[t\]\) \* \(1\.0 - truncated\[t\]\)", "cont = 1.0 - terminated[t]"),),
+        PPO_MATHS_TESTS,
+        "a truncation does not stop the chain itself (only the masked autoreset row after it does)",
+    ),
+    Mutant(
+        "gae_autoreset_row_not_zeroed",
+        "agents/ppo_belief.py",
+        (
+            (
+                r"torch\.where\(valid\[t\], (delta \+ gamma \* gae_lambda \* cont \* lastgaelam), 0\.0\)",
+                r"\g<1>",
+            ),
+        ),
+        PPO_MATHS_TESTS,
+        "autoreset rows get an advantage (the agents' updates skip those rows)",
+    ),
+    Mutant(
+        "gae_rollout_end_not_bootstrapped",
+        "agents/ppo_belief.py",
+        (
+            (
+                r"nextv = next_value if t == T - 1 else values\[t \+ 1\]",
+                "nextv = torch.zeros_like(next_value) if t == T - 1 else values[t + 1]",
+            ),
+        ),
+        PPO_MATHS_TESTS,
+        "the rollout's cut scored as a termination (V(obs_T) dropped)",
+    ),
+    Mutant(
+        "gae_last_row_skipped",
+        "agents/ppo_belief.py",
+        ((r"for t in reversed\(range\(T\)\):\n(\s*)nextv", r"for t in reversed(range(T - 1)):\n\g<1>nextv"),),
+        PPO_MATHS_TESTS,
+        "the backward loop starts one row early: the last row's advantage stays 0",
+    ),
+    Mutant(
+        "gae_returns_without_values",
+        "agents/ppo_belief.py",
+        ((r"return advantages, advantages \+ values\b", "return advantages, advantages"),),
+        PPO_MATHS_TESTS,
+        "the value target is the advantage, not advantage + V",
+    ),
+    Mutant(
+        "ppo_surrogate_min_not_max",
+        "agents/ppo_belief.py",
+        ((r"pg_loss = torch\.max\(", "pg_loss = torch.min("),),
+        PPO_MATHS_TESTS,
+        "the optimistic side of the clipped surrogate",
+    ),
+    Mutant(
+        "ppo_ratio_inverted",
+        "agents/ppo_belief.py",
+        ((r"logratio = newlogprob - old_logprob", "logratio = old_logprob - newlogprob"),),
+        PPO_MATHS_TESTS,
+        "r = pi_old / pi",
+    ),
+    Mutant(
+        "ppo_value_clip_min_not_max",
+        "agents/ppo_belief.py",
+        ((r"v_loss = 0\.5 \* torch\.max\(v_unclipped", "v_loss = 0.5 * torch.min(v_unclipped"),),
+        PPO_MATHS_TESTS,
+        "the clipped value loss takes the smaller error",
+    ),
+    Mutant(
+        "ppo_entropy_bonus_sign",
+        "agents/ppo_belief.py",
+        (
+            (
+                r"loss = pg_loss - args\.ent_coef \* entropy_loss",
+                "loss = pg_loss + args.ent_coef * entropy_loss",
+            ),
+        ),
+        PPO_MATHS_TESTS,
+        "entropy penalised instead of rewarded",
+    ),
+    Mutant(
+        "ppo_adv_norm_not_centred",
+        "agents/ppo_belief.py",
+        (
+            (
+                r"advantages = \(advantages - advantages\.mean\(\)\) / \(advantages\.std\(\) \+ 1e-8\)",
+                "advantages = advantages / (advantages.std() + 1e-8)",
+            ),
+        ),
+        PPO_MATHS_TESTS,
+        "advantages scaled but not centred",
+    ),
+    Mutant(
+        "ppo_adv_norm_of_one_sample",
+        "agents/ppo_belief.py",
+        ((r"if args\.norm_adv and len\(advantages\) > 1:", "if args.norm_adv:"),),
+        PPO_MATHS_TESTS,
+        "a one-sample minibatch normalised: std is NaN",
+    ),
+    Mutant(
+        "localization_success_off_image",
+        "envs/tasks/localization.py",
+        (
+            (
+                r"return \(not row\.left\) and (pixel_distance\(row\.pixel, row\.estimate\) <= EPSILON)",
+                r"return \g<1>",
+            ),
+        ),
+        SUCCESS_TESTS,
+        "leaving the image next to the belief's argmax reported as a success (reward 0)",
+    ),
+    Mutant(
+        "navigation_success_off_image",
+        "envs/tasks/navigation.py",
+        (
+            (
+                r"return \(not row\.left\) and (pixel_distance\(row\.pixel, row\.goal\) <= EPSILON)",
+                r"return \g<1>",
+            ),
+        ),
+        SUCCESS_TESTS,
+        "leaving the image within 3 of the goal reported as a success (reward 0)",
+    ),
+    Mutant(
+        "drawer_success_is_grasped",
+        "envs/tasks/drawer.py",
+        ((r"return bool\(row\.opened\)", "return bool(row.grasped)"),),
+        SUCCESS_TESTS,
+        "any GRASP reported as a success, opened or not",
+    ),
+    Mutant(
+        "sim_error_success_from_last_state",
+        "envs/core/pipeline.py",
+        ((r"\n\s*info\[\"is_success\"\] = False\n", "\n"),),
+        SUCCESS_TESTS,
+        "a sim error's end judged on the row's last state (issue 29's fix undone)",
+    ),
+    Mutant(
+        "evaluate_mean_reward_not_percent",
+        "analysis/evaluate.py",
+        ((r'"mean_reward": float\(100\.0 \* r\.mean\(\)\)', '"mean_reward": float(r.mean())'),),
+        EVALUATE_TESTS,
+        "mean_reward as a fraction while the tables read it as x 100",
+    ),
+    Mutant(
+        "evaluate_success_from_termination",
+        "analysis/evaluate.py",
+        ((r'successes\.append\(bool\(info\["is_success"\]\[i\]\)\)', "successes.append(bool(term[i]))"),),
+        EVALUATE_TESTS,
+        "vector evaluation counts every terminated episode as a success",
+    ),
+    Mutant(
+        "evaluate_truncation_not_an_end",
+        "analysis/evaluate.py",
+        ((r"done = \(term \| trunc\) & live", "done = term & live"),),
+        EVALUATE_TESTS,
+        "a truncated episode runs on into the next one",
+    ),
+    Mutant(
+        "evaluate_autoreset_step_counted",
+        "analysis/evaluate.py",
+        ((r"live = ~pending\b", "live = np.ones_like(pending)"),),
+        EVALUATE_TESTS,
+        "the autoreset step counted as a transition of the next episode",
+    ),
+    Mutant(
+        "evaluate_end_kinds_swapped",
+        "analysis/evaluate.py",
+        ((r'\("failure" if terminated else "truncation"\)', '("truncation" if terminated else "failure")'),),
+        EVALUATE_TESTS,
+        "end_frequency's failure and truncation swapped",
+    ),
 )
 
 
@@ -195,6 +391,7 @@ def _env(copy: Path) -> dict[str, str]:
     env.setdefault("MKL_NUM_THREADS", "1")
     env.setdefault("MPLBACKEND", "Agg")
     env["PYTHONDONTWRITEBYTECODE"] = "1"
+    env["COLUMNS"] = "240"  # pytest cuts the short summary's messages to the terminal's width
     return env
 
 
@@ -209,6 +406,12 @@ def _check_imports_from_copy(copy: Path) -> None:
 
 
 _FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+)", re.M)
+_WHY = re.compile(r"^(?:FAILED|ERROR) (\S+) - (.*)$", re.M)
+
+
+def _reasons(out: str) -> dict[str, str]:
+    """The short test summary's message of each failed test (its assertion line), by test id."""
+    return {t: why for t, why in _WHY.findall(out)}
 
 
 def _run_tests(copy: Path, tests, timeout: float) -> tuple[set[str], str, float]:
@@ -299,8 +502,10 @@ def plant_all(args: Args) -> int:
             status = "caught" if catchers else "SURVIVED"
             rows.append((m, status, catchers, secs))
             print(f"{m.name:40s} {status:9s} ({secs:4.0f} s, {_summary(out)})", flush=True)
+            why = _reasons(out)
             for t in catchers:
-                print(f"    {t}", flush=True)
+                reason = f": {why[t][:160]}" if t in why else ""
+                print(f"    {t}{reason}", flush=True)
         n_caught = sum(r[1] == "caught" for r in rows)
         print(f"\n{n_caught} of {len(rows)} mutants caught")
         for m, status, _, _ in rows:
