@@ -108,20 +108,24 @@ def assert_close(got, ref, atol, what="advantages"):
 # -- GAE ------------------------------------------------------------------------------------------
 
 
-def test_the_reference_itself_on_a_rollout_worked_by_hand():
+def test_gae_and_the_reference_on_a_rollout_worked_by_hand():
     """One column, gamma 0.5, lambda 0.5: an episode truncated at step 1 (bootstrapped with V = 4 of its
-    final observation, held by the autoreset row 2), then one cut by the rollout (next value 8)."""
+    final observation, held by the autoreset row 2), then one cut by the rollout (next value 8). The
+    reference and the production function must both give the hand-worked numbers."""
     rewards = np.array([[1.0], [2.0], [0.0], [3.0]])
     values = np.array([[1.0], [2.0], [4.0], [2.0]])
     term, trunc = np.zeros((4, 1), bool), np.array([[False], [True], [False], [False]])
     valid = np.array([[True], [True], [False], [True]])
-    adv, ret = reference_gae(rewards, values, np.array([8.0]), term, trunc, valid, 0.5, 0.5)
     d0, d1, d3 = 1 + 0.5 * 2 - 1, 2 + 0.5 * 4 - 2, 3 + 0.5 * 8 - 2  # 1, 2, 5
-    assert adv[:, 0].tolist() == [d0 + 0.25 * d1, d1, 0.0, d3] == [1.5, 2.0, 0.0, 5.0]
-    assert ret[:, 0].tolist() == [2.5, 4.0, 4.0, 7.0]
+    assert [d0 + 0.25 * d1, d1, 0.0, d3] == [1.5, 2.0, 0.0, 5.0]
+    rollout = (rewards, values, np.array([8.0]), term, trunc, valid)
+    for adv, ret in (reference_gae(*rollout, 0.5, 0.5), production(rollout, 0.5, 0.5)):
+        assert adv[:, 0].tolist() == [1.5, 2.0, 0.0, 5.0]
+        assert ret[:, 0].tolist() == [2.5, 4.0, 4.0, 7.0]
     # the same end as a termination: no bootstrap, d1 = 2 - 2 = 0
-    adv2, _ = reference_gae(rewards, values, np.array([8.0]), trunc, np.zeros_like(trunc), valid, 0.5, 0.5)
-    assert adv2[:, 0].tolist() == [1.0, 0.0, 0.0, 5.0]
+    rollout = (rewards, values, np.array([8.0]), trunc, np.zeros_like(trunc), valid)
+    for adv, _ in (reference_gae(*rollout, 0.5, 0.5), production(rollout, 0.5, 0.5)):
+        assert adv[:, 0].tolist() == [1.0, 0.0, 0.0, 5.0]
 
 
 @pytest.mark.parametrize("seed", range(6))
