@@ -4,12 +4,13 @@
     python benchmarks/plant_bugs.py --only localization_epsilon_2 finger1_copies_finger0
     python benchmarks/plant_bugs.py --list
 
-Not part of the CI suite (it runs the relevant test files once per mutant, a few minutes in all). The
-working tree is copied to a temporary directory once; each mutant rewrites one file there by a regex
-(never by line number, so the script keeps working while the code around the target moves), runs the
-mutant's test files in the copy with the copy first on ``sys.path``, and restores the file. A pattern
-that no longer matches is reported as NOT PLANTED, not as caught. Tests that already fail on the
-unmodified copy are listed first and never count as catching a mutant.
+Not part of the CI suite (it runs the relevant test files once per mutant: 40 mutants, about seven
+minutes on two CPU cores). The working tree is copied to a temporary directory once; each mutant
+rewrites one file there by a regex (never by line number, so the script keeps working while the code
+around the target moves), runs the mutant's test files in the copy with the copy first on
+``sys.path``, and restores the file. A pattern that no longer matches is reported as NOT PLANTED, not
+as caught. Tests that already fail on the unmodified copy are listed first and never count as catching
+a mutant. Each catching test is printed with its failure message.
 
 Exit status: 0 if every planted mutant was caught, 1 if any survived or could not be planted.
 """
