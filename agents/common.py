@@ -51,6 +51,8 @@ def make_env(args, num_envs: int):
                         observation_noise=args.observation_noise, max_steps=args.max_steps,
                         env_filter=args.env_filter, belief_boundary=args.belief_boundary,
                         start_margin=args.start_margin)  # fmt: skip
+    if getattr(args, "known_start", False):  # PPO-Belief's diagnostic; the GRU does not see the belief
+        kwargs["known_start"] = True
     return envs.make_vec(TASK_IDS[args.task], num_envs, autoreset_mode=AutoresetMode.NEXT_STEP, **kwargs)
 
 
@@ -78,6 +80,8 @@ def check_args(args) -> None:
         raise ArgumentError("--learning-rate, --clip-coef and --max-grad-norm must be > 0")
     if args.task not in TASK_IDS:
         raise ArgumentError(f"--task: expected one of {list(TASK_IDS)}, got {args.task!r}")
+    if getattr(args, "known_start", False) and args.task == "drawer":
+        raise ArgumentError("--known-start: a tabletop diagnostic; the drawer's prior is set by its displacement")
     margin = args.start_margin
     if margin is None:
         return

@@ -149,6 +149,9 @@ class Args:
     """the belief's rule for a move off the image: the filter's own (stay), or conditioned on staying (exit)"""
     start_margin: int | None = None
     """tabletop: start pixels at least this many pixels from every image edge (None: the env's, 16)"""
+    known_start: bool = False
+    """diagnostic, not the paper's task: the belief starts on the true pixel (with --env-filter uniform and
+    no transition noise, the belief is the true position's one-hot: the fully observed control)"""
     device: str = "auto"
     """torch device for the network: auto (cuda if available, else cpu), cpu, cuda, cuda:1, ..."""
     torch_threads: int = 1

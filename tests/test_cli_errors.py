@@ -143,7 +143,7 @@ def _imported(stderr: str) -> set[str]:
         "analysis.build_meshes",
         "paper_figures.make_figures",
         "paper_figures.make_all",
-        "benchmarks.plant_bugs",
+        "tools.plant_bugs",
     ],
 )
 def test_help_answers_without_loading_torch_mujoco_or_trimesh(module):

@@ -114,6 +114,8 @@ def test_the_agents_refuse_a_margin_on_the_drawer():
         common.check_args(pb.Args(task="drawer", start_margin=4))
     with pytest.raises(ArgumentError, match="--start-margin"):
         common.check_args(pb.Args(start_margin=40))
+    with pytest.raises(ArgumentError, match="--known-start"):
+        common.check_args(pb.Args(task="drawer", known_start=True))
     common.check_args(pb.Args(start_margin=16))
 
 
@@ -157,3 +159,15 @@ def test_evaluation_plays_each_agent_on_its_own_start_square(capsys):
     assert margin("--agent ppo-belief") == 0  # agents/pretrained/ppo-belief-localization: trained on the whole image
     assert margin("--agent random-belief --start-margin 4") == 4
     capsys.readouterr()
+
+
+def test_the_agents_known_start_flag_reaches_the_env():
+    import agents.ppo_belief as pb
+    from agents import common
+
+    args = pb.Args(task="navigation", known_start=True, env_filter="uniform")
+    env = common.make_env(args, 2)
+    obs, info = env.reset(seed=1)
+    env.close()
+    for b, (r, c) in zip(obs["belief"], info["pixel"], strict=True):
+        assert b[r, c] == pytest.approx(1.0) and b.sum() == pytest.approx(1.0)

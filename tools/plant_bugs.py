@@ -1,8 +1,8 @@
 """Plant realistic bugs one at a time in a copy of the repository and report which tests catch them.
 
-    python benchmarks/plant_bugs.py                 # every mutant, each against its relevant test files
-    python benchmarks/plant_bugs.py --only localization_epsilon_2 finger1_copies_finger0
-    python benchmarks/plant_bugs.py --list
+    python tools/plant_bugs.py                 # every mutant, each against its relevant test files
+    python tools/plant_bugs.py --only localization_epsilon_2 finger1_copies_finger0
+    python tools/plant_bugs.py --list
 
 Not part of the CI suite (it runs the relevant test files once per mutant: 40 mutants, about seven
 minutes on two CPU cores). The working tree is copied to a temporary directory once; each mutant
@@ -190,7 +190,7 @@ MUTANTS = (
     # -- issue 29: GAE, the PPO loss, reported success, evaluation accounting ---------------------------
     Mutant(
         "gae_truncation_not_bootstrapped",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         (
             (
                 r"nonterminal = 1\.0 - terminated\[t\]\n",
@@ -202,21 +202,21 @@ MUTANTS = (
     ),
     Mutant(
         "gae_without_lambda",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"delta \+ gamma \* gae_lambda \* cont \* lastgaelam", "delta + gamma * cont * lastgaelam"),),
         PPO_MATHS_TESTS,
         "the advantage chain decays by gamma, not gamma * lambda",
     ),
     Mutant(
         "gae_chain_runs_through_truncation",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"cont = \(1\.0 - terminated\[t\]\) \* \(1\.0 - truncated\[t\]\)", "cont = 1.0 - terminated[t]"),),
         PPO_MATHS_TESTS,
         "a truncation does not stop the chain itself (only the masked autoreset row after it does)",
     ),
     Mutant(
         "gae_autoreset_row_not_zeroed",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         (
             (
                 r"torch\.where\(valid\[t\], (delta \+ gamma \* gae_lambda \* cont \* lastgaelam), 0\.0\)",
@@ -228,7 +228,7 @@ MUTANTS = (
     ),
     Mutant(
         "gae_rollout_end_not_bootstrapped",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         (
             (
                 r"nextv = next_value if t == T - 1 else values\[t \+ 1\]",
@@ -240,42 +240,42 @@ MUTANTS = (
     ),
     Mutant(
         "gae_last_row_skipped",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"for t in reversed\(range\(T\)\):\n(\s*)nextv", r"for t in reversed(range(T - 1)):\n\g<1>nextv"),),
         PPO_MATHS_TESTS,
         "the backward loop starts one row early: the last row's advantage stays 0",
     ),
     Mutant(
         "gae_returns_without_values",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"return advantages, advantages \+ values\b", "return advantages, advantages"),),
         PPO_MATHS_TESTS,
         "the value target is the advantage, not advantage + V",
     ),
     Mutant(
         "ppo_surrogate_min_not_max",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"pg_loss = torch\.max\(", "pg_loss = torch.min("),),
         PPO_MATHS_TESTS,
         "the optimistic side of the clipped surrogate",
     ),
     Mutant(
         "ppo_ratio_inverted",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"logratio = newlogprob - old_logprob", "logratio = old_logprob - newlogprob"),),
         PPO_MATHS_TESTS,
         "r = pi_old / pi",
     ),
     Mutant(
         "ppo_value_clip_min_not_max",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"v_loss = 0\.5 \* torch\.max\(v_unclipped", "v_loss = 0.5 * torch.min(v_unclipped"),),
         PPO_MATHS_TESTS,
         "the clipped value loss takes the smaller error",
     ),
     Mutant(
         "ppo_entropy_bonus_sign",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         (
             (
                 r"loss = pg_loss - args\.ent_coef \* entropy_loss",
@@ -287,7 +287,7 @@ MUTANTS = (
     ),
     Mutant(
         "ppo_adv_norm_not_centred",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         (
             (
                 r"advantages = \(advantages - advantages\.mean\(\)\) / \(advantages\.std\(\) \+ 1e-8\)",
@@ -299,7 +299,7 @@ MUTANTS = (
     ),
     Mutant(
         "ppo_adv_norm_of_one_sample",
-        "agents/ppo_belief.py",
+        "agents/ppo_core.py",
         ((r"if args\.norm_adv and len\(advantages\) > 1:", "if args.norm_adv:"),),
         PPO_MATHS_TESTS,
         "a one-sample minibatch normalised: std is NaN",
@@ -344,35 +344,35 @@ MUTANTS = (
     ),
     Mutant(
         "evaluate_mean_reward_not_percent",
-        "analysis/evaluate.py",
+        "agents/episodes.py",
         ((r'"mean_reward": float\(100\.0 \* r\.mean\(\)\)', '"mean_reward": float(r.mean())'),),
         EVALUATE_TESTS,
         "mean_reward as a fraction while the tables read it as x 100",
     ),
     Mutant(
         "evaluate_success_from_termination",
-        "analysis/evaluate.py",
+        "agents/episodes.py",
         ((r'successes\.append\(bool\(info\["is_success"\]\[i\]\)\)', "successes.append(bool(term[i]))"),),
         EVALUATE_TESTS,
         "vector evaluation counts every terminated episode as a success",
     ),
     Mutant(
         "evaluate_truncation_not_an_end",
-        "analysis/evaluate.py",
+        "agents/episodes.py",
         ((r"done = \(term \| trunc\) & live", "done = term & live"),),
         EVALUATE_TESTS,
         "a truncated episode runs on into the next one",
     ),
     Mutant(
         "evaluate_autoreset_step_counted",
-        "analysis/evaluate.py",
+        "agents/episodes.py",
         ((r"live = ~pending\b", "live = np.ones_like(pending)"),),
         EVALUATE_TESTS,
         "the autoreset step counted as a transition of the next episode",
     ),
     Mutant(
         "evaluate_end_kinds_swapped",
-        "analysis/evaluate.py",
+        "agents/episodes.py",
         ((r'\("failure" if terminated else "truncation"\)', '("truncation" if terminated else "failure")'),),
         EVALUATE_TESTS,
         "end_frequency's failure and truncation swapped",
@@ -522,7 +522,7 @@ def plant_all(args: Args) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The command line (``argv``, default ``sys.argv[1:]``): parse it into :class:`Args` and plant."""
-    return run(plant_all, Args, prog="python benchmarks/plant_bugs.py", argv=argv,
+    return run(plant_all, Args, prog="python tools/plant_bugs.py", argv=argv,
                description=__doc__.split("\n\n")[0])  # fmt: skip
 
 
