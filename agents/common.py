@@ -14,6 +14,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import os
 import time
 from collections import deque
@@ -461,8 +462,8 @@ class Session:
         eval_env.close()
         print(
             f"\n{self.agent_name} on {TASK_IDS[a.task]} after {step} steps ({wall / 60:.1f} min, {sps:.0f} steps/s):\n"
-            f"  success over {final['episodes']} evaluation episodes (seed {self.eval_seed}): learned policy "
-            f"{final['success_rate']:.3f}   random policy {rand['success_rate']:.3f}\n"
+            f"  success over {final['episodes']} evaluation episodes (seed {self.eval_seed}), with its standard "
+            f"error: learned policy {_with_se(final)}   random policy {_with_se(rand)}\n"
             f"  TensorBoard logs: tensorboard --logdir {self.out_dir}\n"
             f"  checkpoint:       {self.ckpt_path}\n"
             f"  exported policy:  {policy_dir} (agents.evaluation.load_policy('{policy_dir}'))"
@@ -470,3 +471,9 @@ class Session:
         return {"global_step": step, "wall_time_s": wall, "sps": sps, "success_rate": final["success_rate"],
                 "random_success_rate": rand["success_rate"], "output_dir": str(self.out_dir),
                 "policy_dir": str(policy_dir), "last_eval": self.last_eval}  # fmt: skip
+
+
+def _with_se(result: dict) -> str:
+    """``"p ± se"`` of an evaluation's success rate (a binomial proportion over its episodes)."""
+    p, n = result["success_rate"], result["episodes"]
+    return f"{p:.3f} ± {math.sqrt(p * (1 - p) / n):.3f}"

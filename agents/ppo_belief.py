@@ -99,7 +99,7 @@ class Args:
     """tabletop scene preset (uncluttered, cluttered, mesh); ignored by the drawer task"""
     seed: int = 1
     """seed of everything: network init, action sampling, minibatches, training and evaluation episodes"""
-    total_timesteps: int = 60_000
+    total_timesteps: int = 120_000
     """environment steps to train for (agent actions summed over the sub-environments)"""
     num_envs: int = 8
     """parallel sub-environments of the vector env"""
