@@ -265,41 +265,41 @@ def _corners(positions: torch.Tensor, h: int, w: int):
 def bilinear_log_likelihood(log_likelihood: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
     """``log L(x)`` ``(B, N)`` at continuous ``positions`` ``(B, N, 2)`` from a map ``(B, H, W)``.
 
-        L(x) = sum_{k in 4 corners} beta_k(x) L(c_k),   log L(x) = logsumexp_k (log beta_k + log L(c_k))
+        L(x) = sum_{k in 4 corners} beta_k(x) L(c_k),
+        log L(x) = m(x) + log sum_k beta_k(x) exp(log L(c_k) - m(x)),   m(x) = max_{k: beta_k(x) > 0} log L(c_k)
 
     with ``beta_k`` the bilinear weights of the pixel centres ``c_k`` around ``x``. The *likelihood*
     is interpolated (not its log): a -inf cell then only zeroes the likelihood of positions that lie
-    at its centre, instead of making every particle within a pixel of it impossible, and the log-sum-exp
-    keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
+    at its centre, instead of making every particle within a pixel of it impossible, and the shift by
+    ``m`` keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
     """
     b, h, w = log_likelihood.shape
-    padded = _padded_map(b, h, w, log_likelihood.dtype, log_likelihood.device)
-    padded[:, : h * w].view(b, h, w).copy_(log_likelihood)
-    return _bilinear_planar(padded, positions.transpose(1, 2), h, w)
+    return _bilinear_planar(log_likelihood.reshape(b, h * w), positions.transpose(1, 2), h, w)
 
 
-def _padded_map(b: int, h: int, w: int, dtype, device) -> torch.Tensor:
-    """A ``(B, H W + W + 1)`` buffer for a flattened map: the corners right of the last column and below the
-    last row then index into it (their bilinear weight is 0; the 0 they read there is not +inf)."""
-    return torch.zeros(b, h * w + w + 1, dtype=dtype, device=device)
+def _bilinear_planar(flat: torch.Tensor, planar: torch.Tensor, h: int, w: int, work=None) -> torch.Tensor:
+    """:func:`bilinear_log_likelihood` of a map flattened to ``(B, H W)`` at positions given as ``(B, 2, N)``
+    (row plane, column plane).
 
+    The four corners are planes of one ``(B, 2, 2, N)`` tensor (row corner, column corner) read by one
+    gather: with the corner axes in front of ``N`` every op runs over whole contiguous planes. The far
+    corner along an axis is one cell on only where that axis' fraction ``f`` is positive (``ceil(f)`` is 1
+    there, 0 at a centre line or on the last row or column of centres): elsewhere it has weight 0 and
+    reads the near corner's cell again. Every corner read is then a cell of positive weight or a copy of
+    one, so the plain maximum over the four is ``m``, no cell past the map is read, and a zero-weight
+    corner's term is ``0 * exp(<= 0) = 0``. That spares the log of every corner weight (the log-sum-exp
+    of ``log beta_k + log L(c_k)`` this replaced took one log per corner per particle, the costliest op
+    of the read).
 
-def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int, work=None) -> torch.Tensor:
-    """:func:`bilinear_log_likelihood` on a map already copied into :func:`_padded_map`'s buffer, at positions
-    given as ``(B, 2, N)`` (row plane, column plane).
-
-    The four corners are planes of one ``(B, 4, N)`` tensor read by one gather: with the corner axis in the
-    middle every op runs over whole contiguous planes. A corner of zero weight (a position on the last row
-    or column of centres, or exactly on a centre line) reads whatever lies one cell on; ``log 0 = -inf``
-    removes it from the sum whatever it reads, so no per-particle edge test is needed.
-
-    ``work`` (:class:`_Workspace`) holds preallocated buffers for the ``(B, 4, N)`` intermediates: at
+    ``work`` (:class:`_Workspace`) holds preallocated buffers for the ``(B, 2, 2, N)`` intermediates: at
     ``(8, 4, 1000)`` and beyond they are 128 KB and more, and fresh memory of that size for every update
     (pages the allocator takes from the OS and gives back) cost more than some of the ops that fill it.
     """
     b, _, n = planar.shape
     if work is None:
         work = _Workspace(b, n, planar.device)
+    if flat.dtype != torch.float32:
+        flat = flat.float()
     # outside the centre lattice: the edge cell (edge replication)
     q = work.plane
     if h == w:
@@ -310,18 +310,23 @@ def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int,
     q0 = torch.floor(q, out=work.plane0)
     f = torch.sub(q, q0, out=work.frac)  # (B, 2, N) fractional row and column, into (1 - f, f) per axis
     torch.sub(work.one, f, out=work.one_minus_frac)
-    top_left = torch.add(work.floor_cols, work.floor_rows, alpha=w, out=work.plane_rows)  # exact: integers
-    work.top_left.copy_(top_left)
-    torch.add(work.top_left_b, _corner_offsets(w, planar.device), out=work.cells)
-    torch.gather(padded, 1, work.cells_flat, out=work.vals)
+    # cell numbers in float32 (exact: integers below 2^24), one conversion to long at the end.
+    # near[:, i]: the first cell of the row-i corners; far[:, j]: the column offset of the column-j ones.
+    # ceil(f) is the step to the far corner: 1 where f > 0 (f < 1 always), else 0
+    torch.ceil(work.frac_rows, out=work.step_rows)
+    torch.ceil(work.frac_cols, out=work.far_right)  # far[:, 0] stays 0
+    torch.add(work.floor_cols, work.floor_rows, alpha=w, out=work.near_top)
+    torch.addcmul(work.near_top, work.step_rows, work.one, value=w, out=work.near_bottom)
+    torch.add(work.near_b, work.far_b, out=work.cells_f)  # (B, 2, 2, N): rows x columns
+    work.cells.copy_(work.cells_f)
+    torch.gather(flat, 1, work.cells_flat, out=work.vals)
     # beta[b, i, j] = g[b, row, i] * g[b, col, j]: (1-fr)(1-fc), (1-fr) fc, fr (1-fc), fr fc
     torch.mul(work.row_weights, work.col_weights, out=work.corner_weights)
-    terms = work.corners.log_().add_(work.vals_corners)
-    # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
-    # All four -inf: the clamp keeps the peak finite, so the result is log 0 = -inf, not NaN.
-    peak = torch.amax(terms, dim=1, out=work.scratch).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    # all four -inf: the clamp keeps m finite, so the result is log 0 = -inf, not NaN
+    peak = torch.amax(work.vals_corners, dim=1, out=work.scratch).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    terms = work.vals_corners.sub_(peak[:, None]).exp_().mul_(work.corners)
     # a fresh (B, N) result: the filter's update makes it the new log-weights in place
-    return terms.sub_(peak[:, None]).exp_().sum(dim=1).log_().add_(peak)
+    return terms.sum(dim=1).log_().add_(peak)
 
 
 _FLOAT_MAX = torch.finfo(torch.float32).max
@@ -348,8 +353,11 @@ class _Workspace:
         self.one = torch.ones(1, dtype=f32, device=device)
         self.plane = torch.empty(b, 2, n, dtype=f32, device=device)
         self.plane0 = torch.empty(b, 2, n, dtype=f32, device=device)
-        self.top_left = torch.empty(b, n, dtype=torch.long, device=device)
-        self.cells = torch.empty(b, 4, n, dtype=torch.long, device=device)
+        self.step_rows = torch.empty(b, n, dtype=f32, device=device)
+        self.near = torch.empty(b, 2, n, dtype=f32, device=device)  # (B, row corner, N)
+        self.far = torch.zeros(b, 2, n, dtype=f32, device=device)  # (B, column corner, N); plane 0 stays 0
+        self.cells_f = torch.empty(b, 2, 2, n, dtype=f32, device=device)
+        self.cells = torch.empty(b, 2, 2, n, dtype=torch.long, device=device)
         self.vals = torch.empty(b, 4 * n, dtype=f32, device=device)
         self.axis_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)  # (B, axis, (1 - f, f), N)
         self.corner_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)
@@ -358,8 +366,11 @@ class _Workspace:
         self.plane_rows, self.plane_cols = self.plane[:, 0], self.plane[:, 1]
         self.floor_rows, self.floor_cols = self.plane0[:, 0], self.plane0[:, 1]
         self.one_minus_frac, self.frac = self.axis_weights[:, :, 0], self.axis_weights[:, :, 1]
+        self.frac_rows, self.frac_cols = self.axis_weights[:, 0, 1], self.axis_weights[:, 1, 1]
+        self.near_top, self.near_bottom = self.near[:, 0], self.near[:, 1]
+        self.far_right = self.far[:, 1]
+        self.near_b, self.far_b = self.near[:, :, None], self.far[:, None]
         self.row_weights, self.col_weights = self.axis_weights[:, 0, :, None], self.axis_weights[:, 1, None]
-        self.top_left_b = self.top_left[:, None, :]
         self.cells_flat = self.cells.view(b, 4 * n)
         self.vals_corners = self.vals.view(b, 4, n)
         self.corners = self.corner_weights.view(b, 4, n)
@@ -367,17 +378,6 @@ class _Workspace:
         self.cell = torch.empty(b, 2, n, dtype=f32, device=device)
         self.edge = torch.empty(b, 2, n, dtype=f32, device=device)
         self.noise = torch.empty(b, n, 2, dtype=f32, device=device)
-
-
-_OFFSETS: dict = {}
-
-
-def _corner_offsets(w: int, device) -> torch.Tensor:
-    """``(1, 4, 1)`` flat offsets of the four corners from the top-left one: 0, right, down, down-right."""
-    key = (w, str(device))
-    if key not in _OFFSETS:
-        _OFFSETS[key] = torch.tensor([0, 1, w, w + 1], device=device).view(1, 4, 1)
-    return _OFFSETS[key]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -523,7 +523,6 @@ class ParticleFilter(Filter):
         b, h, w = image.shape
         device = image.device
         self._deltas = move_deltas(device, torch.float32)
-        self._padded = _padded_map(b, h, w, torch.float32, device)
         self._work = _Workspace(b, self.num_particles, device)
 
     def predict(self, action) -> ParticleFilter:
@@ -638,9 +637,10 @@ class ParticleFilter(Filter):
         b, h, w = self.image.shape
         n = self.num_particles
         work = self._work
-        self._padded[:, : h * w].view(b, h, w).copy_(loglik)  # float32, as the particles
         planar = self.positions.transpose(1, 2)  # (B, 2, N); contiguous when the filter wrote it
-        log_w = _bilinear_planar(self._padded, planar, h, w, work).add_(self.log_weights)
+        # read in float32, as the particles (a copy only where the map is not already float32, contiguous)
+        flat = loglik.reshape(b, h * w)
+        log_w = _bilinear_planar(flat, planar, h, w, work).add_(self.log_weights)
         # log_z = logsumexp(log_w) written out, op for op as torch.logsumexp computes it (so bit for bit),
         # to keep its row maxima: the ESS below needs the normalised weights' maxima, which are these
         # shifted by log_z (rounding is monotone, so max(x_i - c) = max(x_i) - c exactly)
