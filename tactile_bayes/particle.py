@@ -142,7 +142,15 @@ def systematic_resample(
     return idx[0] if squeeze else idx
 
 
-def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None, work=None) -> torch.Tensor:
+def _normalised(e: torch.Tensor) -> torch.Tensor:
+    """Weights ``e / sum(e)`` per row in float64, from non-negative ``e`` ``(B, N)`` with positive row sums."""
+    w = e.double()
+    return w.div_(w.sum(dim=1, keepdim=True))
+
+
+def _systematic(
+    w: torch.Tensor, generator, u: torch.Tensor | None = None, work=None, cdf: torch.Tensor | None = None
+) -> torch.Tensor:
     """``F^{-1}((k + u) / N)`` for all ``k``, without a binary search per point.
 
     The points are sorted, so the inverse CDF is a count: slot ``k`` gets particle ``#{i : C_i <= k}``, with
@@ -153,14 +161,17 @@ def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None, work=
     longer on this CPU than the whole rest of the filter's step).
 
     ``work`` (:class:`_Workspace` of the same ``(B, N)``) lends the buffers; the indices are then a view of
-    one of them, valid until the next call with the same ``work``.
+    one of them, valid until the next call with the same ``work``. ``cdf`` (float64 ``(B, N)``), when given,
+    is taken as the cumulative sum of ``w``'s normalised weights (``w`` then need only be positive where they
+    are).
     """
     b, n = w.shape
     if u is None:
         u = _uniform((b, 1), generator, w.device)
     if work is None:
         work = _Workspace(b, n, w.device, bilinear=False)
-    cdf = torch.cumsum(w, dim=1, out=work.cdf)
+    if cdf is None:
+        cdf = torch.cumsum(w, dim=1, out=work.cdf)
     count = torch.mul(cdf, n, out=work.count).sub_(u).ceil_().clamp_(0, n)
     # the candidate is off by at most one (N cdf - u within a few ulps of an integer): test the points
     # (count - 1 + u) / N and (count + u) / N themselves, computed as the strata points are
@@ -225,18 +236,6 @@ _FROM_WEIGHTS = {
 def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     """``ESS = (sum_i w_i)^2 / sum_i w_i^2`` ``(B,)`` from log-weights ``(B, N)``, computed in log space."""
     return torch.exp(2 * torch.logsumexp(log_weights, dim=-1) - torch.logsumexp(2 * log_weights, dim=-1))
-
-
-def _ess_below(
-    log_w: torch.Tensor, peak: torch.Tensor, threshold: float, scratch: torch.Tensor
-) -> torch.Tensor:
-    """``effective_sample_size(log_w) < threshold`` ``(B,)`` for finite rows whose maxima ``peak`` ``(B, 1)``
-    are known, bit for bit: the two log-sum-exps written out as torch.logsumexp computes them, with the
-    maxima given (those of ``2 log w`` are ``2 peak`` exactly) and one ``(B, N)`` ``scratch`` buffer."""
-    lse1 = torch.sub(log_w, peak, out=scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
-    peak2 = peak * 2
-    lse2 = torch.mul(log_w, 2, out=scratch).sub_(peak2).exp_().sum(dim=1).log_().add_(peak2[:, 0])
-    return (2 * lse1 - lse2).exp_() < threshold
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -641,53 +640,75 @@ class ParticleFilter(Filter):
         # read in float32, as the particles (a copy only where the map is not already float32, contiguous)
         flat = loglik.reshape(b, h * w)
         log_w = _bilinear_planar(flat, planar, h, w, work).add_(self.log_weights)
-        # log_z = logsumexp(log_w) written out, op for op as torch.logsumexp computes it (so bit for bit),
-        # to keep its row maxima: the ESS below needs the normalised weights' maxima, which are these
-        # shifted by log_z (rounding is monotone, so max(x_i - c) = max(x_i) - c exactly)
         peak = log_w.amax(dim=1, keepdim=True)
         # a row's maximum is -inf (every particle impossible) exactly when its log_z is: one reduction tells
-        any_bad = not bool(peak.amin() > -math.inf)
-        if any_bad:  # torch.logsumexp takes 0 for an infinite maximum; any finite value gives the same -inf
-            peak.clamp_(-_FLOAT_MAX, _FLOAT_MAX)
-        log_z = torch.sub(log_w, peak, out=work.scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
-        bad = torch.isneginf(log_z) if any_bad else None
-        if any_bad and self.on_degenerate == "raise":
+        if not bool(peak.amin() > -math.inf):
+            return self._update_degenerate(log_w, peak, planar)
+        # One exp per particle serves the normaliser, the ESS and the resampling weights:
+        #   e_i = exp(log w_i - max_j log w_j),  S1 = sum_i e_i,  log_z = max + log S1,  w_i = e_i / S1,
+        #   ESS = (sum_i w_i)^2 / sum_i w_i^2 = S1^2 / sum_i e_i^2.
+        # The largest e_i is 1, so S1 >= 1 and sum e_i^2 >= 1: nothing underflows. (This replaced a
+        # logsumexp, two more for the ESS and a float64 softmax, an exp per particle each.)
+        e = torch.sub(log_w, peak, out=work.scratch).exp_()
+        s1 = e.sum(dim=1)
+        self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
+        n_need = 0
+        if self.ess_threshold > 0:  # (ESS < 0 never holds)
+            # ESS < threshold N, multiplied out: equal weights (e_i = 1) give S1^2 = N^2 = N sum e_i^2 exactly
+            need = (s1 * s1) < torch.linalg.vecdot(e, e, dim=1) * (self.ess_threshold * n)
+            n_need = int(need.sum())
+        if n_need == b:  # every filter resamples (the common case): no row selection, and no log_z needed
+            if self.resampling == "systematic":
+                # the cumulative weights straight from e, summed in float64 and divided by their own total
+                # (so the last is exactly 1)
+                cdf = torch.cumsum(e, dim=1, dtype=torch.float64, out=work.cdf)
+                idx = _systematic(e, self.generator, work=work, cdf=cdf.div_(cdf[:, -1:].clone()))
+            else:
+                idx = _FROM_WEIGHTS[self.resampling](_normalised(e), self.generator)
+            planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
+            log_w = torch.full_like(log_w, -math.log(n))
+            self.num_resamples = self.num_resamples + 1
+        else:
+            log_w.sub_(s1.log_().add_(peak[:, 0])[:, None])  # log w_i - log_z
+            if n_need:
+                rows = need.nonzero().flatten()
+                idx = _FROM_WEIGHTS[self.resampling](_normalised(e[rows]), self.generator)  # (R, N)
+                planar = planar.clone()
+                planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
+                log_w[rows] = -math.log(n)
+                self.num_resamples = self.num_resamples + need.long()
+        self.positions = planar.transpose(1, 2)
+        self.log_weights = log_w
+        self._cache = None
+        return self
+
+    def _update_degenerate(self, log_w: torch.Tensor, peak: torch.Tensor, planar: torch.Tensor):
+        """The rest of :meth:`_update` when some filter's every particle has likelihood 0 (``peak`` -inf):
+        raise, or reset those filters to their prior (``on_degenerate``)."""
+        b, n = log_w.shape
+        # torch.logsumexp takes 0 for an infinite maximum; any finite value gives the same -inf
+        peak.clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+        log_z = torch.sub(log_w, peak).exp_().sum(dim=1).log_().add_(peak[:, 0])
+        bad = torch.isneginf(log_z)
+        if self.on_degenerate == "raise":
             # an inactive row of a masked step_moves is no error: it is reset here (drawing what a reset
             # draws, so the stream is the unmasked one) and then restored
             raising = bad if self._row_mask is None else bad & self._row_mask
             if bool(raising.any()):
                 raise DegenerateLikelihoodError(raising.nonzero().flatten().tolist())
-        if any_bad:  # on_degenerate == "reset", or only inactive rows are degenerate
-            log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
-            rows = bad.nonzero().flatten()
-            planar = planar.clone()
-            planar[rows] = self._sample_prior(rows).transpose(1, 2)
-            log_w[rows] = -math.log(n)
-            self.last_degenerate = bad
-        else:
-            log_w.sub_(log_z[:, None])
-            self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
-        if self.ess_threshold > 0:  # (ESS < 0 never holds)
-            if any_bad:
-                need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
-            else:
-                need = _ess_below(log_w, peak.sub_(log_z[:, None]), self.ess_threshold * n, work.scratch)
-            n_need = int(need.sum())
-            if n_need == b:  # every filter resamples (the common case): no row selection
-                # the public resamplers' softmax, without their input checks
-                weights = torch.softmax(log_w, dim=1, dtype=torch.float64)
-                if self.resampling == "systematic":
-                    idx = _systematic(weights, self.generator, work=work)
-                else:
-                    idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)
-                planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
-                log_w = torch.full_like(log_w, -math.log(n))
-                self.num_resamples = self.num_resamples + 1
-            elif n_need:
+        # on_degenerate == "reset", or only inactive rows are degenerate
+        log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
+        rows = bad.nonzero().flatten()
+        planar = planar.clone()
+        planar[rows] = self._sample_prior(rows).transpose(1, 2)
+        log_w[rows] = -math.log(n)
+        self.last_degenerate = bad
+        if self.ess_threshold > 0:
+            need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
+            if bool(need.any()):
                 rows = need.nonzero().flatten()
                 weights = torch.softmax(log_w[rows].double(), dim=1)
                 idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
-                planar = planar.clone()
                 planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
                 log_w[rows] = -math.log(n)
                 self.num_resamples = self.num_resamples + need.long()
