@@ -142,6 +142,11 @@ def systematic_resample(
     return idx[0] if squeeze else idx
 
 
+# subtracted from N cdf - u before its ceil in _systematic: far more than its rounding error (a few ulps of N
+# for N < 2^28), far less than 1
+_SHIFT = 2.0**-20
+
+
 def _normalised(e: torch.Tensor) -> torch.Tensor:
     """Weights ``e / sum(e)`` per row in float64, from non-negative ``e`` ``(B, N)`` with positive row sums."""
     w = e.double()
@@ -155,10 +160,11 @@ def _systematic(
 
     The points are sorted, so the inverse CDF is a count: slot ``k`` gets particle ``#{i : C_i <= k}``, with
     ``C_i = #{k : (k + u) / N < cdf_i}`` the number of points below ``cdf_i``. ``C_i`` is
-    ``ceil(N cdf_i - u)`` up to rounding, corrected by one exact comparison each way with the points as
-    :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s (right=True) bit for bit,
-    at a fraction of the cost of a binary search per point (``torch.searchsorted`` of 8 x 1,000 points took
-    longer on this CPU than the whole rest of the filter's step).
+    ``ceil(N cdf_i - u)`` up to rounding; taken at most one low, it is corrected by one exact comparison with
+    the points as :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s
+    (right=True) bit for bit, at a fraction of the cost of a binary search per point
+    (``torch.searchsorted`` of 8 x 1,000 points took longer on this CPU than the whole rest of the filter's
+    step).
 
     ``work`` (:class:`_Workspace` of the same ``(B, N)``) lends the buffers; the indices are then a view of
     one of them, valid until the next call with the same ``work``. ``cdf`` (float64 ``(B, N)``), when given,
@@ -172,13 +178,14 @@ def _systematic(
         work = _Workspace(b, n, w.device, bilinear=False)
     if cdf is None:
         cdf = torch.cumsum(w, dim=1, out=work.cdf)
-    count = torch.mul(cdf, n, out=work.count).sub_(u).ceil_().clamp_(0, n)
-    # the candidate is off by at most one (N cdf - u within a few ulps of an integer): test the points
-    # (count - 1 + u) / N and (count + u) / N themselves, computed as the strata points are
-    too_many = torch.sub(count, 1, out=work.point).add_(u).div_(n) >= cdf
+    # N cdf_i - u is C_i up to a few ulps of N (far below _SHIFT): ceil(N cdf_i - u - _SHIFT) is then C_i or
+    # C_i - 1, and one exact test of the point (count + u) / N, computed as the strata points are, tells
+    # which (the point below cdf_i: one more). One test instead of one each way: four ops fewer.
+    count = torch.mul(cdf, n, out=work.count).sub_(u + _SHIFT).ceil_()
     too_few = torch.add(count, u, out=work.point).div_(n) < cdf
-    # the corrections are 0 or 1, so adding the bools in float64 is exact (and skips two int conversions)
-    count.add_(too_few).add_(too_many, alpha=-1).clamp_(0, n)
+    # the correction is 0 or 1, so adding the bool in float64 is exact (and skips an int conversion);
+    # the clamp: at most -1 + 1 below, and cdf a hair over 1 (a softmax's rounding) above
+    count.add_(too_few).clamp_(0, n)
     slot_of = work.slot_of
     slot_of.copy_(count)
     slots = work.slots.zero_()

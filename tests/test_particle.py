@@ -220,7 +220,7 @@ def test_systematic_is_the_inverse_cdf_bit_for_bit():
             assert torch.equal(idx, _inverse_cdf_reference(w, points)), (raw.shape, seed)
     # offsets at the ends of [0, 1) on equal weights put points on (or a rounding error away from) every
     # cumulative value: ceil(N cdf - u) is off by one there and the exact comparisons must correct it
-    for n in (3, 5, 7, 10, 13, 100, 999, 1000):
+    for n in (3, 5, 7, 10, 13, 100, 999, 1000, 4096):
         w = torch.full((1, n), 1.0 / n, dtype=torch.float64)
         for u in (0.0, 2.0**-53, 0.5, 1 - 2.0**-53):
             points = (torch.arange(n, dtype=torch.float64) + u) / n
