@@ -380,6 +380,9 @@ class _Workspace:
         self.cells_flat = self.cells.view(b, 4 * n)
         self.vals_corners = self.vals.view(b, 4, n)
         self.corners = self.corner_weights.view(b, 4, n)
+        # where each (B, 2, N) plane starts in the flattened planes, and their flat indices after resampling
+        self.plane_start = (torch.arange(2 * b, device=device) * n).view(b, 2, 1)
+        self.flat_index = torch.empty(b, 2, n, dtype=torch.long, device=device)
         # the prediction's (B, 2, N) planes and its (B, N, 2) jitter, drawn in that order
         self.cell = torch.empty(b, 2, n, dtype=f32, device=device)
         self.edge = torch.empty(b, 2, n, dtype=f32, device=device)
@@ -672,7 +675,10 @@ class ParticleFilter(Filter):
                 idx = _systematic(e, self.generator, work=work, cdf=cdf.div_(cdf[:, -1:].clone()))
             else:
                 idx = _FROM_WEIGHTS[self.resampling](_normalised(e), self.generator)
-            planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
+            # new[b, a, k] = old[b, a, idx[b, k]], read as one 1-D index_select of the flattened planes
+            # (a gather along N with the index expanded over the two planes took twice as long)
+            flat = torch.add(idx[:, None, :], work.plane_start, out=work.flat_index)
+            planar = planar.reshape(-1).index_select(0, flat.view(-1)).view(b, 2, n)
             log_w = torch.full_like(log_w, -math.log(n))
             self.num_resamples = self.num_resamples + 1
         else:
