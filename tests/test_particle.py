@@ -371,6 +371,47 @@ def test_same_seed_bit_identical_and_seed_matters():
     assert not torch.equal(a.positions, c.positions)
 
 
+def test_update_matches_the_equations_at_the_benchmark_size():
+    """Updates of 8 filters of 1,000 particles on 64 x 64 maps (the benchmark's case, where the filter takes
+    its fast paths: the shared exp for log_z, ESS and weights; every filter resampling at once, or some) against
+    the equations evaluated with the public functions: ``log w + log L(x) - logsumexp`` (to 1e-5), the ESS
+    decision, and on the resampled filters the positions ``systematic_resample`` picks with the same generator
+    (exact). Run twice: bit for bit the same."""
+    b, n = 8, 1000
+
+    def run(threshold):
+        g1, g2 = torch.Generator().manual_seed(11), torch.Generator().manual_seed(11)
+        pf = ParticleFilter(MapModel(), num_particles=n, motion_noise=0.0, ess_threshold=threshold, generator=g1)
+        pf.reset(torch.zeros(b, 64, 64))
+        torch.rand((b, n, 2), generator=g2, dtype=torch.float64)  # the prior's draw
+        gm = torch.Generator().manual_seed(12)
+        for step in range(6):
+            ll = torch.randn(b, 64, 64, generator=gm) * 2
+            if step % 2:
+                ll[::3] = 0.0  # flat: those filters keep their weights (uniform ones do not resample)
+            pos0, lw0 = pf.positions.clone(), pf.log_weights.clone()
+            lw = lw0 + bilinear_log_likelihood(ll, pos0)
+            lw = lw - torch.logsumexp(lw, dim=1, keepdim=True)
+            need = effective_sample_size(lw) < threshold * n
+            before = pf.num_resamples.clone()
+            pf.update(ll, torch.zeros(b, dtype=torch.long))
+            assert torch.equal(pf.num_resamples - before, need.long())
+            keep = ~need
+            assert torch.equal(pf.positions[keep], pos0[keep])
+            assert torch.allclose(pf.log_weights[keep], lw[keep], atol=1e-5, rtol=0)
+            if need.any():
+                rows = need.nonzero().flatten()
+                idx = systematic_resample(lw[rows], generator=g2)
+                assert torch.equal(pf.positions[rows], pos0[rows].gather(1, idx[..., None].expand(-1, -1, 2)))
+                assert torch.equal(pf.log_weights[rows], torch.full((len(rows), n), -math.log(n)))
+        return pf
+
+    for threshold in (1.0, 0.5):
+        a, c = run(threshold), run(threshold)
+        assert torch.equal(a.positions, c.positions) and torch.equal(a.log_weights, c.log_weights)
+        assert 0 < int(a.num_resamples.sum()) < 6 * b
+
+
 def test_step_is_predict_then_update_and_the_state_is_never_reused():
     """``step`` checks the action once and draws what ``predict`` then ``update`` draw; the filter reuses work
     buffers between updates, but a state tensor a caller keeps is never written again."""
