@@ -182,10 +182,12 @@ def _systematic(
     # C_i - 1, and one exact test of the point (count + u) / N, computed as the strata points are, tells
     # which (the point below cdf_i: one more). One test instead of one each way: four ops fewer.
     count = torch.mul(cdf, n, out=work.count).sub_(u + _SHIFT).ceil_()
-    too_few = torch.add(count, u, out=work.point).div_(n) < cdf
-    # the correction is 0 or 1, so adding the bool in float64 is exact (and skips an int conversion);
-    # the clamp: at most -1 + 1 below, and cdf a hair over 1 (a softmax's rounding) above
-    count.add_(too_few).clamp_(0, n)
+    point = torch.add(count, u, out=work.point).div_(n)
+    # the correction [point < cdf_i] is ceil(cdf_i - point): both lie in [0, 1 + 1/N], and a difference in
+    # (0, 1) has ceil 1, one in (-1, 0] ceil 0 (in float arithmetic: adding a bool tensor to a float one
+    # converts it first, an op as costly as the comparison). The clamp: a count of -1 (ceil(-u - _SHIFT))
+    # below, and cdf a hair over 1 (a softmax's rounding) above.
+    count.add_(torch.sub(cdf, point, out=point).ceil_()).clamp_(0, n)
     slot_of = work.slot_of
     slot_of.copy_(count)
     slots = work.slots.zero_()
