@@ -531,10 +531,9 @@ class ParticleFilter(Filter):
 
     def _episode_constants(self, image: torch.Tensor) -> None:
         """What every predict and update of the episode reuses, built once per ``reset`` (or ``to``)."""
-        b, h, w = image.shape
         device = image.device
         self._deltas = move_deltas(device, torch.float32)
-        self._work = _Workspace(b, self.num_particles, device)
+        self._work = _Workspace(image.shape[0], self.num_particles, device)
 
     def predict(self, action) -> ParticleFilter:
         """``x_i <- move(x_i, d_i) + eps_i``: ``d_i`` is the commanded move, or with probability
