@@ -142,32 +142,52 @@ def systematic_resample(
     return idx[0] if squeeze else idx
 
 
-def _systematic(w: torch.Tensor, generator, u: torch.Tensor | None = None, work=None) -> torch.Tensor:
+# subtracted from N cdf - u before its ceil in _systematic: far more than its rounding error (a few ulps of N
+# for N < 2^28), far less than 1
+_SHIFT = 2.0**-20
+
+
+def _normalised(e: torch.Tensor) -> torch.Tensor:
+    """Weights ``e / sum(e)`` per row in float64, from non-negative ``e`` ``(B, N)`` with positive row sums."""
+    w = e.double()
+    return w.div_(w.sum(dim=1, keepdim=True))
+
+
+def _systematic(
+    w: torch.Tensor, generator, u: torch.Tensor | None = None, work=None, cdf: torch.Tensor | None = None
+) -> torch.Tensor:
     """``F^{-1}((k + u) / N)`` for all ``k``, without a binary search per point.
 
     The points are sorted, so the inverse CDF is a count: slot ``k`` gets particle ``#{i : C_i <= k}``, with
     ``C_i = #{k : (k + u) / N < cdf_i}`` the number of points below ``cdf_i``. ``C_i`` is
-    ``ceil(N cdf_i - u)`` up to rounding, corrected by one exact comparison each way with the points as
-    :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s (right=True) bit for bit,
-    at a fraction of the cost of a binary search per point (``torch.searchsorted`` of 8 x 1,000 points took
-    longer on this CPU than the whole rest of the filter's step).
+    ``ceil(N cdf_i - u)`` up to rounding; taken at most one low, it is corrected by one exact comparison with
+    the points as :func:`_invert_cdf` computes them, so the indices equal ``torch.searchsorted``'s
+    (right=True) bit for bit, at a fraction of the cost of a binary search per point
+    (``torch.searchsorted`` of 8 x 1,000 points took longer on this CPU than the whole rest of the filter's
+    step).
 
     ``work`` (:class:`_Workspace` of the same ``(B, N)``) lends the buffers; the indices are then a view of
-    one of them, valid until the next call with the same ``work``.
+    one of them, valid until the next call with the same ``work``. ``cdf`` (float64 ``(B, N)``), when given,
+    is taken as the cumulative sum of ``w``'s normalised weights (``w`` then need only be positive where they
+    are).
     """
     b, n = w.shape
     if u is None:
         u = _uniform((b, 1), generator, w.device)
     if work is None:
         work = _Workspace(b, n, w.device, bilinear=False)
-    cdf = torch.cumsum(w, dim=1, out=work.cdf)
-    count = torch.mul(cdf, n, out=work.count).sub_(u).ceil_().clamp_(0, n)
-    # the candidate is off by at most one (N cdf - u within a few ulps of an integer): test the points
-    # (count - 1 + u) / N and (count + u) / N themselves, computed as the strata points are
-    too_many = torch.sub(count, 1, out=work.point).add_(u).div_(n) >= cdf
-    too_few = torch.add(count, u, out=work.point).div_(n) < cdf
-    # the corrections are 0 or 1, so adding the bools in float64 is exact (and skips two int conversions)
-    count.add_(too_few).add_(too_many, alpha=-1).clamp_(0, n)
+    if cdf is None:
+        cdf = torch.cumsum(w, dim=1, out=work.cdf)
+    # N cdf_i - u is C_i up to a few ulps of N (far below _SHIFT): ceil(N cdf_i - u - _SHIFT) is then C_i or
+    # C_i - 1, and one exact test of the point (count + u) / N, computed as the strata points are, tells
+    # which (the point below cdf_i: one more). One test instead of one each way: four ops fewer.
+    count = torch.mul(cdf, n, out=work.count).sub_(u + _SHIFT).ceil_()
+    point = torch.add(count, u, out=work.point).div_(n)
+    # the correction [point < cdf_i] is ceil(cdf_i - point): both lie in [0, 1 + 1/N], and a difference in
+    # (0, 1) has ceil 1, one in (-1, 0] ceil 0 (in float arithmetic: adding a bool tensor to a float one
+    # converts it first, an op as costly as the comparison). The clamp: a count of -1 (ceil(-u - _SHIFT))
+    # below, and cdf a hair over 1 (a softmax's rounding) above.
+    count.add_(torch.sub(cdf, point, out=point).ceil_()).clamp_(0, n)
     slot_of = work.slot_of
     slot_of.copy_(count)
     slots = work.slots.zero_()
@@ -227,18 +247,6 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     return torch.exp(2 * torch.logsumexp(log_weights, dim=-1) - torch.logsumexp(2 * log_weights, dim=-1))
 
 
-def _ess_below(
-    log_w: torch.Tensor, peak: torch.Tensor, threshold: float, scratch: torch.Tensor
-) -> torch.Tensor:
-    """``effective_sample_size(log_w) < threshold`` ``(B,)`` for finite rows whose maxima ``peak`` ``(B, 1)``
-    are known, bit for bit: the two log-sum-exps written out as torch.logsumexp computes them, with the
-    maxima given (those of ``2 log w`` are ``2 peak`` exactly) and one ``(B, N)`` ``scratch`` buffer."""
-    lse1 = torch.sub(log_w, peak, out=scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
-    peak2 = peak * 2
-    lse2 = torch.mul(log_w, 2, out=scratch).sub_(peak2).exp_().sum(dim=1).log_().add_(peak2[:, 0])
-    return (2 * lse1 - lse2).exp_() < threshold
-
-
 # ---------------------------------------------------------------------------------------------------------
 # Reading a likelihood map at continuous positions.
 # ---------------------------------------------------------------------------------------------------------
@@ -265,41 +273,41 @@ def _corners(positions: torch.Tensor, h: int, w: int):
 def bilinear_log_likelihood(log_likelihood: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
     """``log L(x)`` ``(B, N)`` at continuous ``positions`` ``(B, N, 2)`` from a map ``(B, H, W)``.
 
-        L(x) = sum_{k in 4 corners} beta_k(x) L(c_k),   log L(x) = logsumexp_k (log beta_k + log L(c_k))
+        L(x) = sum_{k in 4 corners} beta_k(x) L(c_k),
+        log L(x) = m(x) + log sum_k beta_k(x) exp(log L(c_k) - m(x)),   m(x) = max_{k: beta_k(x) > 0} log L(c_k)
 
     with ``beta_k`` the bilinear weights of the pixel centres ``c_k`` around ``x``. The *likelihood*
     is interpolated (not its log): a -inf cell then only zeroes the likelihood of positions that lie
-    at its centre, instead of making every particle within a pixel of it impossible, and the log-sum-exp
-    keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
+    at its centre, instead of making every particle within a pixel of it impossible, and the shift by
+    ``m`` keeps maps of -1e4 from underflowing. At a pixel centre it returns the map's value exactly.
     """
     b, h, w = log_likelihood.shape
-    padded = _padded_map(b, h, w, log_likelihood.dtype, log_likelihood.device)
-    padded[:, : h * w].view(b, h, w).copy_(log_likelihood)
-    return _bilinear_planar(padded, positions.transpose(1, 2), h, w)
+    return _bilinear_planar(log_likelihood.reshape(b, h * w), positions.transpose(1, 2), h, w)
 
 
-def _padded_map(b: int, h: int, w: int, dtype, device) -> torch.Tensor:
-    """A ``(B, H W + W + 1)`` buffer for a flattened map: the corners right of the last column and below the
-    last row then index into it (their bilinear weight is 0; the 0 they read there is not +inf)."""
-    return torch.zeros(b, h * w + w + 1, dtype=dtype, device=device)
+def _bilinear_planar(flat: torch.Tensor, planar: torch.Tensor, h: int, w: int, work=None) -> torch.Tensor:
+    """:func:`bilinear_log_likelihood` of a map flattened to ``(B, H W)`` at positions given as ``(B, 2, N)``
+    (row plane, column plane).
 
+    The four corners are planes of one ``(B, 2, 2, N)`` tensor (row corner, column corner) read by one
+    gather: with the corner axes in front of ``N`` every op runs over whole contiguous planes. The far
+    corner along an axis is one cell on only where that axis' fraction ``f`` is positive (``ceil(f)`` is 1
+    there, 0 at a centre line or on the last row or column of centres): elsewhere it has weight 0 and
+    reads the near corner's cell again. Every corner read is then a cell of positive weight or a copy of
+    one, so the plain maximum over the four is ``m``, no cell past the map is read, and a zero-weight
+    corner's term is ``0 * exp(<= 0) = 0``. That spares the log of every corner weight (the log-sum-exp
+    of ``log beta_k + log L(c_k)`` this replaced took one log per corner per particle, the costliest op
+    of the read).
 
-def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int, work=None) -> torch.Tensor:
-    """:func:`bilinear_log_likelihood` on a map already copied into :func:`_padded_map`'s buffer, at positions
-    given as ``(B, 2, N)`` (row plane, column plane).
-
-    The four corners are planes of one ``(B, 4, N)`` tensor read by one gather: with the corner axis in the
-    middle every op runs over whole contiguous planes. A corner of zero weight (a position on the last row
-    or column of centres, or exactly on a centre line) reads whatever lies one cell on; ``log 0 = -inf``
-    removes it from the sum whatever it reads, so no per-particle edge test is needed.
-
-    ``work`` (:class:`_Workspace`) holds preallocated buffers for the ``(B, 4, N)`` intermediates: at
+    ``work`` (:class:`_Workspace`) holds preallocated buffers for the ``(B, 2, 2, N)`` intermediates: at
     ``(8, 4, 1000)`` and beyond they are 128 KB and more, and fresh memory of that size for every update
     (pages the allocator takes from the OS and gives back) cost more than some of the ops that fill it.
     """
     b, _, n = planar.shape
     if work is None:
         work = _Workspace(b, n, planar.device)
+    if flat.dtype != torch.float32:
+        flat = flat.float()
     # outside the centre lattice: the edge cell (edge replication)
     q = work.plane
     if h == w:
@@ -310,18 +318,23 @@ def _bilinear_planar(padded: torch.Tensor, planar: torch.Tensor, h: int, w: int,
     q0 = torch.floor(q, out=work.plane0)
     f = torch.sub(q, q0, out=work.frac)  # (B, 2, N) fractional row and column, into (1 - f, f) per axis
     torch.sub(work.one, f, out=work.one_minus_frac)
-    top_left = torch.add(work.floor_cols, work.floor_rows, alpha=w, out=work.plane_rows)  # exact: integers
-    work.top_left.copy_(top_left)
-    torch.add(work.top_left_b, _corner_offsets(w, planar.device), out=work.cells)
-    torch.gather(padded, 1, work.cells_flat, out=work.vals)
+    # cell numbers in float32 (exact: integers below 2^24), one conversion to long at the end.
+    # near[:, i]: the first cell of the row-i corners; far[:, j]: the column offset of the column-j ones.
+    # ceil(f) is the step to the far corner: 1 where f > 0 (f < 1 always), else 0
+    torch.ceil(work.frac_rows, out=work.step_rows)
+    torch.ceil(work.frac_cols, out=work.far_right)  # far[:, 0] stays 0
+    torch.add(work.floor_cols, work.floor_rows, alpha=w, out=work.near_top)
+    torch.addcmul(work.near_top, work.step_rows, work.one, value=w, out=work.near_bottom)
+    torch.add(work.near_b, work.far_b, out=work.cells_f)  # (B, 2, 2, N): rows x columns
+    work.cells.copy_(work.cells_f)
+    torch.gather(flat, 1, work.cells_flat, out=work.vals)
     # beta[b, i, j] = g[b, row, i] * g[b, col, j]: (1-fr)(1-fc), (1-fr) fc, fr (1-fc), fr fc
     torch.mul(work.row_weights, work.col_weights, out=work.corner_weights)
-    terms = work.corners.log_().add_(work.vals_corners)
-    # log 0 = -inf for a corner with zero weight; -inf + finite = -inf, never NaN (no +inf in the map).
-    # All four -inf: the clamp keeps the peak finite, so the result is log 0 = -inf, not NaN.
-    peak = torch.amax(terms, dim=1, out=work.scratch).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    # all four -inf: the clamp keeps m finite, so the result is log 0 = -inf, not NaN
+    peak = torch.amax(work.vals_corners, dim=1, out=work.scratch).clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+    terms = work.vals_corners.sub_(peak[:, None]).exp_().mul_(work.corners)
     # a fresh (B, N) result: the filter's update makes it the new log-weights in place
-    return terms.sub_(peak[:, None]).exp_().sum(dim=1).log_().add_(peak)
+    return terms.sum(dim=1).log_().add_(peak)
 
 
 _FLOAT_MAX = torch.finfo(torch.float32).max
@@ -348,8 +361,11 @@ class _Workspace:
         self.one = torch.ones(1, dtype=f32, device=device)
         self.plane = torch.empty(b, 2, n, dtype=f32, device=device)
         self.plane0 = torch.empty(b, 2, n, dtype=f32, device=device)
-        self.top_left = torch.empty(b, n, dtype=torch.long, device=device)
-        self.cells = torch.empty(b, 4, n, dtype=torch.long, device=device)
+        self.step_rows = torch.empty(b, n, dtype=f32, device=device)
+        self.near = torch.empty(b, 2, n, dtype=f32, device=device)  # (B, row corner, N)
+        self.far = torch.zeros(b, 2, n, dtype=f32, device=device)  # (B, column corner, N); plane 0 stays 0
+        self.cells_f = torch.empty(b, 2, 2, n, dtype=f32, device=device)
+        self.cells = torch.empty(b, 2, 2, n, dtype=torch.long, device=device)
         self.vals = torch.empty(b, 4 * n, dtype=f32, device=device)
         self.axis_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)  # (B, axis, (1 - f, f), N)
         self.corner_weights = torch.empty(b, 2, 2, n, dtype=f32, device=device)
@@ -358,26 +374,21 @@ class _Workspace:
         self.plane_rows, self.plane_cols = self.plane[:, 0], self.plane[:, 1]
         self.floor_rows, self.floor_cols = self.plane0[:, 0], self.plane0[:, 1]
         self.one_minus_frac, self.frac = self.axis_weights[:, :, 0], self.axis_weights[:, :, 1]
+        self.frac_rows, self.frac_cols = self.axis_weights[:, 0, 1], self.axis_weights[:, 1, 1]
+        self.near_top, self.near_bottom = self.near[:, 0], self.near[:, 1]
+        self.far_right = self.far[:, 1]
+        self.near_b, self.far_b = self.near[:, :, None], self.far[:, None]
         self.row_weights, self.col_weights = self.axis_weights[:, 0, :, None], self.axis_weights[:, 1, None]
-        self.top_left_b = self.top_left[:, None, :]
         self.cells_flat = self.cells.view(b, 4 * n)
         self.vals_corners = self.vals.view(b, 4, n)
         self.corners = self.corner_weights.view(b, 4, n)
+        # where each (B, 2, N) plane starts in the flattened planes, and their flat indices after resampling
+        self.plane_start = (torch.arange(2 * b, device=device) * n).view(b, 2, 1)
+        self.flat_index = torch.empty(b, 2, n, dtype=torch.long, device=device)
         # the prediction's (B, 2, N) planes and its (B, N, 2) jitter, drawn in that order
         self.cell = torch.empty(b, 2, n, dtype=f32, device=device)
         self.edge = torch.empty(b, 2, n, dtype=f32, device=device)
         self.noise = torch.empty(b, n, 2, dtype=f32, device=device)
-
-
-_OFFSETS: dict = {}
-
-
-def _corner_offsets(w: int, device) -> torch.Tensor:
-    """``(1, 4, 1)`` flat offsets of the four corners from the top-left one: 0, right, down, down-right."""
-    key = (w, str(device))
-    if key not in _OFFSETS:
-        _OFFSETS[key] = torch.tensor([0, 1, w, w + 1], device=device).view(1, 4, 1)
-    return _OFFSETS[key]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -520,11 +531,9 @@ class ParticleFilter(Filter):
 
     def _episode_constants(self, image: torch.Tensor) -> None:
         """What every predict and update of the episode reuses, built once per ``reset`` (or ``to``)."""
-        b, h, w = image.shape
         device = image.device
         self._deltas = move_deltas(device, torch.float32)
-        self._padded = _padded_map(b, h, w, torch.float32, device)
-        self._work = _Workspace(b, self.num_particles, device)
+        self._work = _Workspace(image.shape[0], self.num_particles, device)
 
     def predict(self, action) -> ParticleFilter:
         """``x_i <- move(x_i, d_i) + eps_i``: ``d_i`` is the commanded move, or with probability
@@ -638,56 +647,82 @@ class ParticleFilter(Filter):
         b, h, w = self.image.shape
         n = self.num_particles
         work = self._work
-        self._padded[:, : h * w].view(b, h, w).copy_(loglik)  # float32, as the particles
         planar = self.positions.transpose(1, 2)  # (B, 2, N); contiguous when the filter wrote it
-        log_w = _bilinear_planar(self._padded, planar, h, w, work).add_(self.log_weights)
-        # log_z = logsumexp(log_w) written out, op for op as torch.logsumexp computes it (so bit for bit),
-        # to keep its row maxima: the ESS below needs the normalised weights' maxima, which are these
-        # shifted by log_z (rounding is monotone, so max(x_i - c) = max(x_i) - c exactly)
+        # read in float32, as the particles (a copy only where the map is not already float32, contiguous)
+        flat = loglik.reshape(b, h * w)
+        log_w = _bilinear_planar(flat, planar, h, w, work).add_(self.log_weights)
         peak = log_w.amax(dim=1, keepdim=True)
         # a row's maximum is -inf (every particle impossible) exactly when its log_z is: one reduction tells
-        any_bad = not bool(peak.amin() > -math.inf)
-        if any_bad:  # torch.logsumexp takes 0 for an infinite maximum; any finite value gives the same -inf
-            peak.clamp_(-_FLOAT_MAX, _FLOAT_MAX)
-        log_z = torch.sub(log_w, peak, out=work.scratch).exp_().sum(dim=1).log_().add_(peak[:, 0])
-        bad = torch.isneginf(log_z) if any_bad else None
-        if any_bad and self.on_degenerate == "raise":
+        if not bool(peak.amin() > -math.inf):
+            return self._update_degenerate(log_w, peak, planar)
+        # One exp per particle serves the normaliser, the ESS and the resampling weights:
+        #   e_i = exp(log w_i - max_j log w_j),  S1 = sum_i e_i,  log_z = max + log S1,  w_i = e_i / S1,
+        #   ESS = (sum_i w_i)^2 / sum_i w_i^2 = S1^2 / sum_i e_i^2.
+        # The largest e_i is 1, so S1 >= 1 and sum e_i^2 >= 1: nothing underflows. (This replaced a
+        # logsumexp, two more for the ESS and a float64 softmax, an exp per particle each.)
+        e = torch.sub(log_w, peak, out=work.scratch).exp_()
+        s1 = e.sum(dim=1)
+        self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
+        n_need = 0
+        if self.ess_threshold > 0:  # (ESS < 0 never holds)
+            # ESS < threshold N, multiplied out: equal weights (e_i = 1) give S1^2 = N^2 = N sum e_i^2 exactly
+            need = (s1 * s1) < torch.linalg.vecdot(e, e, dim=1) * (self.ess_threshold * n)
+            n_need = int(need.sum())
+        if n_need == b:  # every filter resamples (the common case): no row selection, and no log_z needed
+            if self.resampling == "systematic":
+                # the cumulative weights straight from e, summed in float64 and divided by their own total
+                # (so the last is exactly 1)
+                cdf = torch.cumsum(e, dim=1, dtype=torch.float64, out=work.cdf)
+                idx = _systematic(e, self.generator, work=work, cdf=cdf.div_(cdf[:, -1:].clone()))
+            else:
+                idx = _FROM_WEIGHTS[self.resampling](_normalised(e), self.generator)
+            # new[b, a, k] = old[b, a, idx[b, k]], read as one 1-D index_select of the flattened planes
+            # (a gather along N with the index expanded over the two planes took twice as long)
+            flat = torch.add(idx[:, None, :], work.plane_start, out=work.flat_index)
+            planar = planar.reshape(-1).index_select(0, flat.view(-1)).view(b, 2, n)
+            log_w = torch.full_like(log_w, -math.log(n))
+            self.num_resamples = self.num_resamples + 1
+        else:
+            log_w.sub_(s1.log_().add_(peak[:, 0])[:, None])  # log w_i - log_z
+            if n_need:
+                rows = need.nonzero().flatten()
+                idx = _FROM_WEIGHTS[self.resampling](_normalised(e[rows]), self.generator)  # (R, N)
+                planar = planar.clone()
+                planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
+                log_w[rows] = -math.log(n)
+                self.num_resamples = self.num_resamples + need.long()
+        self.positions = planar.transpose(1, 2)
+        self.log_weights = log_w
+        self._cache = None
+        return self
+
+    def _update_degenerate(self, log_w: torch.Tensor, peak: torch.Tensor, planar: torch.Tensor):
+        """The rest of :meth:`_update` when some filter's every particle has likelihood 0 (``peak`` -inf):
+        raise, or reset those filters to their prior (``on_degenerate``)."""
+        b, n = log_w.shape
+        # torch.logsumexp takes 0 for an infinite maximum; any finite value gives the same -inf
+        peak.clamp_(-_FLOAT_MAX, _FLOAT_MAX)
+        log_z = torch.sub(log_w, peak).exp_().sum(dim=1).log_().add_(peak[:, 0])
+        bad = torch.isneginf(log_z)
+        if self.on_degenerate == "raise":
             # an inactive row of a masked step_moves is no error: it is reset here (drawing what a reset
             # draws, so the stream is the unmasked one) and then restored
             raising = bad if self._row_mask is None else bad & self._row_mask
             if bool(raising.any()):
                 raise DegenerateLikelihoodError(raising.nonzero().flatten().tolist())
-        if any_bad:  # on_degenerate == "reset", or only inactive rows are degenerate
-            log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
-            rows = bad.nonzero().flatten()
-            planar = planar.clone()
-            planar[rows] = self._sample_prior(rows).transpose(1, 2)
-            log_w[rows] = -math.log(n)
-            self.last_degenerate = bad
-        else:
-            log_w.sub_(log_z[:, None])
-            self.last_degenerate = torch.zeros(b, dtype=torch.bool, device=log_w.device)
-        if self.ess_threshold > 0:  # (ESS < 0 never holds)
-            if any_bad:
-                need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
-            else:
-                need = _ess_below(log_w, peak.sub_(log_z[:, None]), self.ess_threshold * n, work.scratch)
-            n_need = int(need.sum())
-            if n_need == b:  # every filter resamples (the common case): no row selection
-                # the public resamplers' softmax, without their input checks
-                weights = torch.softmax(log_w, dim=1, dtype=torch.float64)
-                if self.resampling == "systematic":
-                    idx = _systematic(weights, self.generator, work=work)
-                else:
-                    idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)
-                planar = planar.gather(2, idx[:, None, :].expand(b, 2, n))
-                log_w = torch.full_like(log_w, -math.log(n))
-                self.num_resamples = self.num_resamples + 1
-            elif n_need:
+        # on_degenerate == "reset", or only inactive rows are degenerate
+        log_w = log_w - torch.where(bad, torch.zeros_like(log_z), log_z)[:, None]
+        rows = bad.nonzero().flatten()
+        planar = planar.clone()
+        planar[rows] = self._sample_prior(rows).transpose(1, 2)
+        log_w[rows] = -math.log(n)
+        self.last_degenerate = bad
+        if self.ess_threshold > 0:
+            need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
+            if bool(need.any()):
                 rows = need.nonzero().flatten()
                 weights = torch.softmax(log_w[rows].double(), dim=1)
                 idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
-                planar = planar.clone()
                 planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
                 log_w[rows] = -math.log(n)
                 self.num_resamples = self.num_resamples + need.long()
