@@ -110,7 +110,29 @@ def nature_cnn(in_channels: int, image_size: int) -> tuple[nn.Module, int]:
     return net, 512
 
 
-ENCODERS = {"nature": nature_cnn, "impala": impala_cnn}
+class CoordinatePlanes(nn.Module):
+    """Appends two fixed planes, each pixel's row and column scaled to [-1, 1] (CoordConv, Liu et al. 2018).
+
+    Why: the inputs locate the hand and the goal by a single bright pixel. A convolution is the same at
+    every position, so without these planes a feature can say "a peak is here" only through which unit
+    of the flattened map it lands in; with them, a first-layer unit fires with a value that says where."""
+
+    def __init__(self, image_size: int):
+        super().__init__()
+        axis = torch.linspace(-1.0, 1.0, image_size)
+        rows, cols = torch.meshgrid(axis, axis, indexing="ij")
+        self.register_buffer("planes", torch.stack([rows, cols])[None], persistent=False)
+
+    def forward(self, x):
+        return torch.cat([x, self.planes.expand(x.shape[0], -1, -1, -1).to(x.dtype)], dim=1)
+
+
+def nature_coord_cnn(in_channels: int, image_size: int) -> tuple[nn.Module, int]:
+    net, features = nature_cnn(in_channels + 2, image_size)
+    return nn.Sequential(CoordinatePlanes(image_size), *net), features
+
+
+ENCODERS = {"nature": nature_cnn, "impala": impala_cnn, "nature-coord": nature_coord_cnn}
 
 
 # ---------------------------------------------------------------------------------------------------

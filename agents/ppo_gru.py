@@ -98,8 +98,8 @@ class Args:
     """global gradient norm clip"""
     target_kl: float | None = None
     """stop an update's epochs early when the approximate KL exceeds this (None: never)"""
-    encoder: Literal["nature", "impala"] = "nature"
-    """image encoder: the Nature-DQN CNN (fast on CPU) or the paper's IMPALA CNN"""
+    encoder: Literal["nature", "impala", "nature-coord"] = "nature"
+    """image encoder: the Nature-DQN CNN (fast on CPU), the paper's IMPALA CNN, or Nature with x/y planes"""
     gru_hidden: int = 256
     """GRU hidden units"""
     transition_noise: float = 0.0
