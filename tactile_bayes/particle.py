@@ -686,15 +686,22 @@ class ParticleFilter(Filter):
             log_w.sub_(s1.log_().add_(peak[:, 0])[:, None])  # log w_i - log_z
             if n_need:
                 rows = need.nonzero().flatten()
-                idx = _FROM_WEIGHTS[self.resampling](_normalised(e[rows]), self.generator)  # (R, N)
                 planar = planar.clone()
-                planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
-                log_w[rows] = -math.log(n)
-                self.num_resamples = self.num_resamples + need.long()
+                self._resample_rows(planar, log_w, need, _normalised(e[rows]))
         self.positions = planar.transpose(1, 2)
         self.log_weights = log_w
         self._cache = None
         return self
+
+    def _resample_rows(self, planar: torch.Tensor, log_w: torch.Tensor, need: torch.Tensor, weights) -> None:
+        """Resample, in place, the filters ``need`` marks (``weights``: theirs, normalised, ``(R, N)``):
+        their particles ``planar`` ``(B, 2, N)`` drawn by the filter's scheme, their weights reset to 1/N."""
+        n = log_w.shape[1]
+        rows = need.nonzero().flatten()
+        idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
+        planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
+        log_w[rows] = -math.log(n)
+        self.num_resamples = self.num_resamples + need.long()
 
     def _update_degenerate(self, log_w: torch.Tensor, peak: torch.Tensor, planar: torch.Tensor):
         """The rest of :meth:`_update` when some filter's every particle has likelihood 0 (``peak`` -inf):
@@ -721,11 +728,7 @@ class ParticleFilter(Filter):
             need = (effective_sample_size(log_w) < self.ess_threshold * n) & ~bad
             if bool(need.any()):
                 rows = need.nonzero().flatten()
-                weights = torch.softmax(log_w[rows].double(), dim=1)
-                idx = _FROM_WEIGHTS[self.resampling](weights, self.generator)  # (R, N)
-                planar[rows] = planar[rows].gather(2, idx[:, None, :].expand(-1, 2, n))
-                log_w[rows] = -math.log(n)
-                self.num_resamples = self.num_resamples + need.long()
+                self._resample_rows(planar, log_w, need, torch.softmax(log_w[rows].double(), dim=1))
         self.positions = planar.transpose(1, 2)
         self.log_weights = log_w
         self._cache = None
