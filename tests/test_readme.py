@@ -29,7 +29,7 @@ def test_readme_puts_the_quick_start_and_three_snippets_in_its_first_40_lines():
     )
     head = "\n".join(lines[:40])
     assert "## Quick start" in head and "ruff check . && pytest" in head
-    assert "python agents/ppo_belief.py --task drawer --total-timesteps 50000" in head
+    assert "`python agents/ppo_belief.py`" in head  # the main job, with no flags
     early = [b for b in python_blocks(README) if b[1] <= 40]
     assert len(early) >= 3, "the README's first 40 lines must hold three Python snippets"
 
