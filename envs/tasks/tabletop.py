@@ -2,7 +2,7 @@
 
 A hand moves in a plane :data:`envs.sim.tabletop.HAND_HEIGHT` above a table it cannot see itself on; a
 top-down depth image of the table (taken once, before any touch) and the touches of two compliant
-fingers are all it has. The state is the hand's pixel; the prior is uniform over the image. Every
+fingers are all it has. The state is the hand's pixel; the prior is uniform over where it may start. Every
 episode draws its scene (``scene=`` a preset, resampled per episode, or a fixed :class:`envs.Scene`), its
 depth noise and a start pixel with both fingers in free space, from streams spawned off the episode's
 seed. ``start_margin=k`` draws the start uniformly over the pixels at least ``k`` from every image
