@@ -119,6 +119,9 @@ class Budget:
     """seed of every evaluation job (never a training episode's seed)"""
     eval_num_envs: int = 8
     """evaluation jobs: sub-environments of the vector env"""
+    start_margin: int = 16
+    """tabletop tasks: start square this many pixels inside the image (the envs' default, 16; 0: the
+    whole-image variant, on which the committed Tables I-III were run); the drawer has none"""
 
 
 def train_dir(results: Path, agent: str, task: str, seed: int) -> Path:
@@ -212,7 +215,13 @@ def load_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps")  # what makes two runs comparable
+TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps", "start_margin")  # what makes two runs comparable
+
+
+def recorded_margin(recorded: dict, task: str) -> int | None:
+    """The start margin a run's args or curve (or an evaluation JSON) of ``task`` was made at: None for
+    the drawer; 0 where the record predates the option (the whole image was all there was)."""
+    return None if task == "drawer" else int(recorded.get("start_margin") or 0)
 
 
 class BudgetMismatch(UserError):
@@ -223,7 +232,14 @@ def check_training_budget(recorded: dict, budget: Budget, where: Path) -> None:
     """Raise :class:`BudgetMismatch` if ``recorded`` (a run's args or curve) has another training budget.
 
     Neither skipping such a run nor training over it is right: the first would mix budgets in one table
-    silently, the second would destroy a finished run. Keys that ``recorded`` lacks are not compared."""
+    silently, the second would destroy a finished run. Keys that ``recorded`` lacks are not compared,
+    except the start margin, which is 0 there (:func:`recorded_margin`)."""
+    recorded = dict(recorded)
+    task = recorded.get("task")
+    if task is not None:
+        recorded["start_margin"] = recorded_margin(recorded, task)
+    if recorded.get("start_margin") is None:
+        recorded.pop("start_margin", None)  # the drawer's
     diff = {k: (recorded[k], getattr(budget, k)) for k in TRAINING_BUDGET
             if k in recorded and recorded[k] != getattr(budget, k)}  # fmt: skip
     if diff:
@@ -247,12 +263,15 @@ def is_done(job: Job, results: Path, budget: Budget) -> bool:
         check_training_budget(curve, budget, d)
         return True
     data = load_json(eval_path(results, job))
-    return (
-        data is not None
-        and "mean_reward" in data
-        and data.get("seed") == budget.eval_seed
-        and int(data.get("episodes", 0)) >= budget.episodes
-    )
+    if data is None or "mean_reward" not in data:
+        return False
+    margin = recorded_margin(data, job.task)
+    if margin is not None and margin != budget.start_margin:
+        raise BudgetMismatch(
+            f"{eval_path(results, job)} holds an evaluation at --start-margin {margin} (this sweep asks "
+            f"{budget.start_margin}): give the sweep that margin, or another --results"
+        )
+    return data.get("seed") == budget.eval_seed and int(data.get("episodes", 0)) >= budget.episodes
 
 
 def to_run(jobs: list[Job], results: Path, budget: Budget) -> list[Job]:
@@ -319,7 +338,8 @@ def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
     from agents.episodes import write_json_atomic
 
     config, _ = read_policy_files(Path(run_dir) / "policy")
-    trained = {k: config["args"][k] for k in TRAINING_BUDGET}
+    trained = {k: config["args"].get(k) for k in TRAINING_BUDGET}
+    trained["start_margin"] = recorded_margin(config["args"], task)
     curve = {"agent": agent, "task": task, "seed": seed, **trained, **read_curve(run_dir)}
     write_json_atomic(Path(run_dir) / "curve.json", curve)
     return curve
@@ -331,6 +351,7 @@ def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
 
 def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
     py = sys.executable
+    margin = [] if job.task == "drawer" else ["--start-margin", str(budget.start_margin)]
     if job.kind == "train":
         d = train_dir(results, job.agent, job.task, job.seed)
         ckpt = d / "checkpoint.pt"
@@ -343,12 +364,13 @@ def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
             "--num-steps", str(budget.num_steps), "--eval-every", str(budget.eval_every),
             "--eval-episodes", str(budget.eval_episodes),
             "--final-eval-episodes", str(budget.final_eval_episodes),
-        ]  # fmt: skip
+        ] + margin  # fmt: skip
     cmd = [
         py, "-m", "analysis.evaluate", "--agent", job.agent, "--task", job.task, "--scene", job.scene,
         "--episodes", str(budget.episodes), "--seed", str(budget.eval_seed),
         "--transition-noise", str(job.transition_noise), "--observation-noise", str(job.observation_noise),
         "--num-envs", str(budget.eval_num_envs), "--no-progress", "--json", str(eval_path(results, job)),
+        *margin,
     ]  # fmt: skip
     if job.seed is not None and job.agent not in WEIGHTLESS:  # a policy this sweep trained
         cmd += ["--checkpoint", str(train_dir(results, job.agent, job.task, job.seed) / "policy")]
@@ -482,9 +504,11 @@ def check_args(a: Args) -> list[Job]:
         require(len(getattr(a, flag)) > 0, f"--{flag}: expected at least one value")
     for f in fields(Budget):
         v = getattr(a.budget, f.name)
-        low = 0 if f.name == "eval_seed" else 1
+        low = 0 if f.name in ("eval_seed", "start_margin") else 1
         require(v >= low, f"--{f.name.replace('_', '-')}: expected an integer >= {low}, got {v}")
     require(a.workers >= 1, f"--workers: expected an integer >= 1, got {a.workers}")
+    m = a.budget.start_margin
+    require(0 <= m <= 31, f"--start-margin: expected pixels in [0, 31], got {m}")
     require(
         all(0.0 <= x <= 1.0 for x in a.transition_noise),
         f"--transition-noise: expected probabilities in [0, 1], got {list(a.transition_noise)}",

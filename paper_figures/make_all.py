@@ -976,7 +976,8 @@ def make_all_command(a: Args) -> dict:
     :func:`make_all`'s summary."""
     if a.run:
         for plan in PLAN:
-            sweep.main([*plan, "--results", str(a.results), *shlex.split(a.sweep_args)])
+            # the committed Tables I-III are the whole-image variant: a missing job is run on it too
+            sweep.main([*plan, "--start-margin", "0", "--results", str(a.results), *shlex.split(a.sweep_args)])
     res = make_all(Path(a.results).resolve(), Path(a.out), a.extra_runs,
                    {"localization": a.fig4_localization, "navigation": a.fig4_navigation},
                    results_md=a.results_md)  # fmt: skip

@@ -184,3 +184,27 @@ def test_the_documented_command_line_and_the_evaluation_argv_it_builds_parse(tmp
     )
     assert ev.seed == sweep.EVAL_SEED and not ev.progress and ev.json == str(sweep.eval_path(tmp_path, job))
     assert ev.checkpoint == str(sweep.train_dir(tmp_path, "ppo-gru", "localization", 1) / "policy")
+
+
+def test_the_start_margin_reaches_every_tabletop_job_and_a_tree_at_another_margin_is_refused(tmp_path):
+    jobs = sweep.build_jobs(("ppo-belief", "random-belief"), ("localization", "drawer"), (1,), ("uncluttered",))
+    budget = sweep.Budget(start_margin=0)
+    for job in jobs:
+        cmd = sweep.job_command(job, tmp_path, budget)
+        if job.task == "drawer":
+            assert "--start-margin" not in cmd
+        else:
+            assert cmd[cmd.index("--start-margin") + 1] == "0", cmd
+    # a run recorded before the option existed trained on the whole image: margin 0
+    old = {"task": "localization", "total_timesteps": 200_000, "num_envs": 8, "num_steps": 64}
+    sweep.check_training_budget(old, budget, tmp_path)
+    with pytest.raises(sweep.BudgetMismatch, match=r"--start-margin 0 \(this sweep asks 16\)"):
+        sweep.check_training_budget(old, sweep.Budget(), tmp_path)
+    sweep.check_training_budget({**old, "task": "drawer"}, sweep.Budget(), tmp_path)  # the drawer has none
+    ev = next(j for j in jobs if j.kind == "eval" and j.task == "localization" and j.agent == "random-belief")
+    path = sweep.eval_path(tmp_path, ev)
+    path.parent.mkdir(parents=True)
+    path.write_text('{"task": "localization", "mean_reward": 50.0, "seed": 3000000000, "episodes": 10000}')
+    assert sweep.is_done(ev, tmp_path, sweep.Budget(start_margin=0, eval_seed=3000000000))
+    with pytest.raises(sweep.BudgetMismatch, match="--start-margin 0"):
+        sweep.is_done(ev, tmp_path, sweep.Budget(eval_seed=3000000000))
