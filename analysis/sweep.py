@@ -235,13 +235,10 @@ def check_training_budget(recorded: dict, budget: Budget, where: Path) -> None:
     silently, the second would destroy a finished run. Keys that ``recorded`` lacks are not compared,
     except the start margin, which is 0 there (:func:`recorded_margin`)."""
     recorded = dict(recorded)
-    task = recorded.get("task")
-    if task is not None:
-        recorded["start_margin"] = recorded_margin(recorded, task)
-    if recorded.get("start_margin") is None:
-        recorded.pop("start_margin", None)  # the drawer's
+    if "task" in recorded:
+        recorded["start_margin"] = recorded_margin(recorded, recorded["task"])  # None for the drawer
     diff = {k: (recorded[k], getattr(budget, k)) for k in TRAINING_BUDGET
-            if k in recorded and recorded[k] != getattr(budget, k)}  # fmt: skip
+            if recorded.get(k) is not None and recorded[k] != getattr(budget, k)}  # fmt: skip
     if diff:
         said = ", ".join(f"--{k.replace('_', '-')} {v[0]} (this sweep asks {v[1]})" for k, v in diff.items())
         raise BudgetMismatch(
