@@ -36,7 +36,7 @@ POLICY_FORMAT = "tactile-bayes-policy-1"
 # the flags a --resume takes from the command line; everything else is the checkpoint's
 RESUME_OVERRIDABLE = ("device", "torch_threads", "update_threads", "progress", "resume", "stop_after_updates")
 # what a checkpoint written before a field existed ran with (a resume continues the same numerics)
-LEGACY_DEFAULTS = {"update_threads": 1, "channels_last": False, "bootstrap_truncation": True}
+LEGACY_DEFAULTS = {"update_threads": 1, "update_shards": 1, "channels_last": False, "bootstrap_truncation": True}
 # flags removed from an agent because it ignored them (PPO-GRU's belief_transform and bench_encoders); an
 # older checkpoint's Args may still hold them
 REMOVED_FIELDS = ("belief_transform", "bench_encoders")
@@ -68,6 +68,9 @@ def check_args(args) -> None:
     v = args.update_threads
     if isinstance(v, bool) or not isinstance(v, int) or v < 0:
         raise ArgumentError(f"--update-threads: expected an integer >= 0 (0: one per usable core), got {v!r}")
+    v = getattr(args, "update_shards", 1)
+    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 64:
+        raise ArgumentError(f"--update-shards: expected an integer in [1, 64] (threads of the update), got {v!r}")
     if args.eval_every < 0:
         raise ArgumentError(
             f"--eval-every: expected an integer >= 0 (0: only at the end), got {args.eval_every}"
@@ -189,7 +192,8 @@ def resumed_args(args, ckpt: dict):
     command line; ``--total-timesteps`` too where the learning rate is not annealed."""
     known = {f.name for f in fields(args)}
     stored = {k: v for k, v in ckpt["args"].items() if k in known or k not in REMOVED_FIELDS}
-    saved = type(args)(**{**LEGACY_DEFAULTS, **stored})
+    legacy = {k: v for k, v in LEGACY_DEFAULTS.items() if k in known}
+    saved = type(args)(**{**legacy, **stored})
     for f in fields(saved):
         if f.name in RESUME_OVERRIDABLE:
             setattr(saved, f.name, getattr(args, f.name))

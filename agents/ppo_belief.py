@@ -35,12 +35,15 @@ default); leaving the image ends an episode, which caps how often any agent touc
 (``analysis.blind_search``).
 
 Speed on a CPU. The rollout's forwards run with ``--torch-threads`` (1: the env's MuJoCo threads need
-the other cores), the update with ``--update-threads`` (0: every core; on a busy machine OpenMP's
-spin-waiting made 2 threads about 5x slower than 1 unless ``OMP_WAIT_POLICY=PASSIVE`` is set before
-Python starts; 1 and 2 threads gave bit-identical updates here, other machines' kernels may not, so
-bit-exact resume is promised for the same value only). ``--channels-last`` keeps the CNN's parameters
-and stored images channels-last: the same network, about a fifth less CPU time per update, other
-rounding (so it is recorded; a checkpoint from before it existed resumes in the default layout).
+the other cores). The update splits every minibatch over ``--update-shards`` threads (2), each running
+the network on its share with ``--update-threads`` torch threads (1), and sums the gradients in a fixed
+order (``agents/shards.py``): on 2 cores 1.5-1.9x faster than one thread when the machine is quiet, no
+slower when it is busy (torch's own 2 intra-op threads were 2-2.6x slower than 1 there, spin-waiting),
+and the same bits for the same shard count whatever the load. ``--update-shards 1`` is the one-thread
+update of runs before the option (a checkpoint without it resumes so). ``--channels-last`` keeps the
+CNN's parameters and stored images channels-last: the same network, about a fifth less CPU time per
+update, other rounding (so it is recorded; a checkpoint from before it existed resumes in the default
+layout).
 
 Reproducibility. ``--seed`` fixes everything on CPU (deterministic algorithms; the thread counts and
 the layout are recorded with the run). Training episodes are seeded from ``(seed, update)`` at every
@@ -85,7 +88,9 @@ from agents.ppo_core import (  # noqa: E402, F401  (compute_gae, scored_ends, pp
     obs_to_tensor,
     ppo_loss,
     scored_ends,
+    sharded_minibatch_step,
 )
+from agents.shards import ShardedGradients  # noqa: E402
 from tactile_bayes.cli import call  # noqa: E402
 
 AGENT_NAME = "ppo-belief"
@@ -157,7 +162,10 @@ class Args:
     torch_threads: int = 1
     """torch intra-op threads outside the PPO update (rollout forwards, evaluation)"""
     update_threads: int = 1
-    """torch intra-op threads during the PPO update, where no env runs (0: one per usable core)"""
+    """torch intra-op threads of each update shard (0: one per usable core)"""
+    update_shards: int = 2
+    """threads the PPO update's minibatches are split over (``agents/shards.py``; 1: one thread, the
+    numerics of runs before this option)"""
     channels_last: bool = True
     """keep the CNN's parameters and the stored rollout images in channels-last memory layout"""
     output_dir: str | None = None
@@ -314,6 +322,8 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
         def make_policy(seed):
             return FeedForwardPolicy(model, config, device=device, seed=seed)
 
+        shards = ShardedGradients(model, args.update_shards, update_threads)
+
         if args.channels_last:  # stored as the convs read them: no minibatch is reordered in the update
             obs_buf = torch.zeros((T, B, 64, 64, len(channels)), device=device).permute(0, 1, 4, 2, 3)
         else:
@@ -360,11 +370,12 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
                     if len(mb) == 0:
                         continue
                     mb_t = torch.as_tensor(mb, device=device)
-                    _, newlogprob, entropy, newvalue = model.get_action_and_value(
-                        b_obs[mb_t], b_actions[mb_t]
-                    )
-                    loss_terms = minibatch_step(args, model, optimizer, clipfracs, newlogprob, entropy, newvalue,
-                                                b_logprobs[mb_t], b_adv[mb_t], b_ret[mb_t], b_val[mb_t])  # fmt: skip
+
+                    def forward(net, part, idx=mb_t, obs=b_obs, act=b_actions):  # on one shard's thread
+                        return net.get_action_and_value(obs[idx[part]], act[idx[part]])[1:]
+
+                    loss_terms = sharded_minibatch_step(args, shards, optimizer, clipfracs, forward, b_logprobs[mb_t],
+                                                        b_adv[mb_t], b_ret[mb_t], b_val[mb_t])  # fmt: skip
                 if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                     break
             torch.set_num_threads(args.torch_threads)
@@ -376,7 +387,9 @@ def train(args: Args, agent_name: str = AGENT_NAME, belief_transform: str | None
             run.writer.add_scalar("losses/explained_variance", explained_var, run.global_step)
             run.maybe_evaluate(update, model, make_policy, eval_env)
             if run.boundary(update, model, optimizer, rng, config, update_threads):
+                shards.close()
                 return run.stop(update, train_env, eval_env)
+        shards.close()
         return run.finish(model, config, make_policy, train_env, eval_env)
 
 

@@ -168,6 +168,9 @@ def compute_gae(rewards, values, next_value, terminated, truncated, valid, gamma
     return advantages, advantages + values
 
 
+LOSS_TENSORS = ("pg_loss", "v_loss", "entropy_loss", "approx_kl", "old_approx_kl")
+
+
 @dataclass
 class LossTerms:
     """One minibatch's loss terms as logged (tensors, except the clip fraction)."""
@@ -185,21 +188,28 @@ class LossTerms:
         return cls(z, z, z, z, z)
 
 
-def ppo_loss(args, newlogprob, entropy, newvalue, old_logprob, advantages, returns, old_values):
+def normalised(advantages: torch.Tensor) -> torch.Tensor:
+    """``(A - mean A) / (std A + 1e-8)``, over one minibatch."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
+def ppo_loss(args, newlogprob, entropy, newvalue, old_logprob, advantages, returns, old_values,
+             normalise: bool | None = None):  # fmt: skip
     """``(loss, LossTerms)`` of one minibatch: the clipped surrogate, value and entropy terms.
 
     With ``r = exp(log pi(a|s) - log pi_old(a|s))`` and the (minibatch-normalised) advantages A:
     ``L = E[max(-A r, -A clip(r, 1 - eps, 1 + eps))] - c_ent E[H] + c_v L_V`` where
     ``L_V = 0.5 E[max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2)]`` (``--clip-vloss``) or
-    ``0.5 E[(V - R)^2]``. The KL estimates are ``E[-log r]`` and ``E[(r - 1) - log r]``."""
+    ``0.5 E[(V - R)^2]``. The KL estimates are ``E[-log r]`` and ``E[(r - 1) - log r]``. The advantages
+    are normalised first where ``normalise`` (None: ``args.norm_adv``) and there are two or more."""
     logratio = newlogprob - old_logprob
     ratio = logratio.exp()
     with torch.no_grad():
         old_approx_kl = (-logratio).mean()
         approx_kl = ((ratio - 1) - logratio).mean()
         clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean().item()
-    if args.norm_adv and len(advantages) > 1:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    if (args.norm_adv if normalise is None else normalise) and len(advantages) > 1:
+        advantages = normalised(advantages)
     pg_loss = torch.max(
         -advantages * ratio, -advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
     ).mean()
@@ -266,6 +276,38 @@ def minibatch_step(args, model, optimizer, clipfracs: list, newlogprob, entropy,
     clipfracs.append(terms.clipfrac)
     gradient_step(model, optimizer, loss, args.max_grad_norm)
     return terms
+
+
+def sharded_minibatch_step(args, shards, optimizer, clipfracs: list, forward, *old) -> LossTerms:
+    """:func:`minibatch_step` with the forward and backward split over ``shards`` (an
+    ``agents.shards.ShardedGradients``). ``forward(module, part)`` returns ``module``'s ``(newlogprob,
+    entropy, newvalue)`` for the minibatch's samples ``part`` (a slice); ``old`` are the minibatch's old
+    log-probabilities, advantages, returns and old values. The advantages are normalised over the whole
+    minibatch first; each part's loss is the mean over its samples, and the parts' gradients and loss
+    terms are combined weighted by their sizes. With one shard this is exactly :func:`minibatch_step`."""
+    old_logprob, advantages, returns, old_values = old
+    if args.norm_adv and len(advantages) > 1:
+        advantages = normalised(advantages)
+    parts = shards.split(len(advantages))
+    sizes = [p.stop - p.start for p in parts]
+
+    def loss_fn(module, part):
+        return ppo_loss(args, *forward(module, part), old_logprob[part], advantages[part], returns[part],
+                        old_values[part], normalise=False)  # fmt: skip
+
+    terms = shards.backward(loss_fn, parts, sizes)
+    if len(terms) == 1:
+        combined = terms[0]
+    else:
+        w = [size / sum(sizes) for size in sizes]
+        combined = LossTerms(
+            *(sum(wk * getattr(t, name) for wk, t in zip(w, terms, strict=True)) for name in LOSS_TENSORS),
+            clipfrac=sum(wk * t.clipfrac for wk, t in zip(w, terms, strict=True)),
+        )
+    clipfracs.append(combined.clipfrac)
+    nn.utils.clip_grad_norm_(shards.model.parameters(), args.max_grad_norm)
+    optimizer.step()
+    return combined
 
 
 # ---------------------------------------------------------------------------------------------------

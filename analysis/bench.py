@@ -1,7 +1,7 @@
 """Every speed figure of the package, measured in one run on this machine: ``python -m analysis.bench``.
 
     python -m analysis.bench --json results/bench/bench.json --markdown BENCHMARKS.md
-    python -m analysis.bench --quick --json /tmp/bench.json          # under 2 minutes
+    python -m analysis.bench --quick --json /tmp/bench.json          # under 5 minutes, PPO training included
     python -m analysis.bench --render results/bench/bench.json --markdown BENCHMARKS.md   # tables only
     python -m analysis.bench --particle-only --json /tmp/particle.json   # the particle filter only
 
@@ -48,6 +48,7 @@ from tactile_bayes.atomic import atomic_write
 from tactile_bayes.cli import UserError, command_line, require
 
 PRESETS = ("uncluttered", "cluttered", "mesh")
+TRAINING_SCENE = "uncluttered"  # the scene analysis.bench_ppo trains on
 BATCHES = (1, 8, 64)
 
 
@@ -760,6 +761,30 @@ def ratios(r: dict) -> dict:
     return out
 
 
+def headline(r: dict) -> dict:
+    """The training-speed figures, all from this one run: PPO-Belief's and SB3 PPO's training steps/s
+    (``ppo_training``, localisation on the ``TRAINING_SCENE``), their ratio, the physics limit of that
+    scene's vector env and PPO-Belief's fraction of it, and per scene the vector env's shipped / no-op
+    filter and no-op / physics limit. The PPO figures are None where SB3 is missing or not measured."""
+    limit = r["physics_agent_steps_per_s"].get(TRAINING_SCENE)
+    out = {
+        "physics_limit_steps_per_s": limit,
+        "shipped_over_noop": dict(r["ratios"]["vec_filter_over_noop"]),
+        "noop_over_limit": dict(r["ratios"]["vec_noop_over_physics"]),
+        "ppo_steps_per_s": None,
+        "sb3_steps_per_s": None,
+        "ppo_vs_sb3": None,
+        "ppo_over_limit": None,
+    }
+    section = r.get("ppo_training")
+    if isinstance(section, dict) and "ppo_belief_sps" in section:
+        ppo, sb3 = section["ppo_belief_sps"], section["sb3_ppo_sps"]
+        out.update(ppo_steps_per_s=ppo, sb3_steps_per_s=sb3, ppo_vs_sb3=round(ppo / sb3, 4))
+        if limit:
+            out["ppo_over_limit"] = round(ppo / limit, 4)
+    return out
+
+
 def _atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, text.encode())
 
@@ -779,7 +804,7 @@ class Args:
     """Every speed figure of the package, measured in one run on this machine (see the module docstring)."""
 
     quick: bool = False
-    """short timings, B = 1 and 8 only (under 2 minutes)"""
+    """short timings, B = 1 and 8 only, and 2 timed PPO iterations against SB3 (under 5 minutes)"""
     json: Path | None = None
     """write the measurements here"""
     markdown: Path | None = None
@@ -797,7 +822,8 @@ class Args:
     repeats: int | None = None
     """timed repeats per figure (None: 5, with --quick 3)"""
     sb3: bool = False
-    """also PPO-Belief training against Stable-Baselines3 PPO (analysis.bench_ppo; pip install -e ".[sb3]")"""
+    """also PPO-Belief training against Stable-Baselines3 PPO, 18 iterations (analysis.bench_ppo; pip install
+    -e ".[sb3]"; --quick measures it with 2)"""
     particle_only: bool = False
     """measure only the particle filter against filterpy (JSON only: no tables, no baseline)"""
     fidelity: bool = False
@@ -868,10 +894,11 @@ def bench(args: Args) -> int:
         print("fidelity:", json.dumps(report["fidelity"]), flush=True)
     if args.every_filter:
         report["every_filter"] = every_filter_ms(BATCHES[:2] if args.quick else BATCHES)
-    if args.sb3:
+    if args.sb3 or args.quick:
         from analysis.bench_ppo import bench_section
 
-        report["ppo_vs_sb3"] = bench_section(quick=args.quick, log=lambda s: print(s, flush=True))
+        report["ppo_training"] = bench_section(quick=args.quick, log=lambda s: print(s, flush=True))
+    report.update(headline(report))
     report["command"] = command_line()
     report = json.loads(json.dumps(report))  # the tables are rendered from exactly what the JSON holds
     print(json.dumps(report["ratios"], indent=1))

@@ -71,7 +71,7 @@ from analysis.bench_report import markdown_lines, thread_sentence  # noqa: F401
 from tactile_bayes.cli import UserError, command_line, require, run
 
 SB3_EXTRA = 'pip install -e ".[sb3]"'
-TARGET_SPEEDUP = 1.2  # issue 11: PPO-Belief at least 1.2x SB3 PPO
+TARGET_SPEEDUP = 2.0  # issue 26: PPO-Belief at least 2x SB3 PPO (issue 11's was 1.2x)
 
 # the optional benchmark extra, imported (with torch) only when used, so that --help answers at once
 SB3_AVAILABLE = importlib.util.find_spec("stable_baselines3") is not None
@@ -699,6 +699,7 @@ def ppo_throughput(
     update_threads: int | None = None,
     channels_last: bool | None = None,
     sb3_threads: int | None = None,
+    update_shards: int | None = None,
     log=print,
     **ppo_overrides,
 ) -> dict:
@@ -718,6 +719,7 @@ def ppo_throughput(
         ("torch_threads", torch_threads, 1),
         ("update_threads", update_threads, 0),
         ("sb3_threads", sb3_threads, 1),
+        ("update_shards", update_shards, 1),
     ):
         require(
             (v is None and name != "updates")
@@ -744,6 +746,7 @@ def ppo_throughput(
         for k, v in (
             ("torch_threads", torch_threads),
             ("update_threads", update_threads),
+            ("update_shards", update_shards),
             ("channels_last", channels_last),
         )
         if v is not None
@@ -753,6 +756,7 @@ def ppo_throughput(
     thread_counts = {
         "ppo_belief_rollout": base.torch_threads,
         "ppo_belief_update": common.update_thread_count(base),
+        "ppo_belief_update_shards": base.update_shards,
         "sb3": torch.get_num_threads() if sb3_threads is None else sb3_threads,
         "process_default": torch.get_num_threads(),
     }
@@ -962,13 +966,19 @@ def ppo_throughput(
 
 
 def bench_section(quick: bool = False, log=print) -> dict:
-    """What ``analysis.bench --sb3`` records: :func:`ppo_throughput`'s result (2 timed iterations each
-    with ``quick``, else 18), or ``{"skipped": why}`` where Stable-Baselines3 is not installed."""
+    """What ``analysis.bench`` records: :func:`ppo_throughput` (2 timed iterations each with ``quick``, else
+    18) once per SB3 torch thread count (1 and one per CPU core), kept for the count at which SB3 was
+    faster (the issue's rule: SB3 at its better setting), with every count's SB3 steps/s in
+    ``sb3_sps_by_threads``; or ``{"skipped": why}`` where Stable-Baselines3 is not installed."""
+    counts = sorted({1, os.cpu_count() or 1})
     try:
-        return ppo_throughput(updates=2 if quick else 18, log=log)
+        runs = {n: ppo_throughput(updates=2 if quick else 18, sb3_threads=n, log=log) for n in counts}
     except SB3MissingError as err:
         log(f"PPO-Belief vs SB3 PPO: skipped ({err})")
         return {"skipped": str(err)}
+    best = max(counts, key=lambda n: runs[n]["sb3_ppo_sps"])
+    return {**runs[best], "sb3_sps_by_threads": {str(n): runs[n]["sb3_ppo_sps"] for n in counts},
+            "ppo_belief_sps_by_sb3_threads": {str(n): runs[n]["ppo_belief_sps"] for n in counts}}  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ def markdown(
         f" numpy {m['numpy']}; load average at the start {m['load_average']}."
         + (" `--quick` run: short timings." if r["settings"]["quick"] else ""),
         "",
+        *headline_lines(r),
         "## Environments",
         "",
         "```bash",
@@ -101,8 +102,9 @@ def markdown(
         f"The whole run took {r['seconds']:.0f} s.",
         "",
     ]
-    if "ppo_vs_sb3" in r:
-        lines += markdown_lines(r["ppo_vs_sb3"])
+    section = ppo_section(r)
+    if section is not None:
+        lines += markdown_lines(section)
     if baseline is not None:
         lines += _baseline_table(r, baseline, baseline_path)
     return "\n".join(lines)
@@ -242,14 +244,59 @@ def _baseline_table(r: dict, base: dict, path: str | None) -> list[str]:
     return [*out, ""]
 
 
+# the training-speed targets (issue 26), against the keys analysis.bench.headline writes
+TARGETS = {"ppo_vs_sb3": 2.0, "ppo_over_limit": 0.30, "shipped_over_noop": 0.7, "noop_over_limit": 0.75}
+
+
+def headline_lines(r: dict) -> list[str]:
+    """The training-speed figures and their targets, as a table (nothing where the report predates them)."""
+    if "shipped_over_noop" not in r:
+        return []
+    ppo, sb3 = r.get("ppo_steps_per_s"), r.get("sb3_steps_per_s")
+    rows = [
+        ("PPO-Belief training steps/s / SB3 PPO's (same env, network, hyper-parameters)", r.get("ppo_vs_sb3"),
+         TARGETS["ppo_vs_sb3"], "" if ppo is None else f"{ppo:.0f} / {sb3:.0f} steps/s"),
+        ("PPO-Belief training steps/s / physics limit (uncluttered)", r.get("ppo_over_limit"),
+         TARGETS["ppo_over_limit"], f"limit {r['physics_limit_steps_per_s']:.0f} agent steps/s"),
+    ]  # fmt: skip
+    for scene, v in r["shipped_over_noop"].items():
+        rows.append((f"vector env, shipped filter / no-op filter ({scene})", v, TARGETS["shipped_over_noop"], ""))
+    for scene, v in r["noop_over_limit"].items():
+        rows.append((f"vector env, no-op filter / physics limit ({scene})", v, TARGETS["noop_over_limit"], ""))
+    lines = ["## Training speed against its targets", "", "| figure | this run | target | | |",
+             "|---|---:|---:|---|---|"]  # fmt: skip
+    for name, value, target, note in rows:
+        shown, verdict = ("not measured", "") if value is None else (f"{value:.2f}", "met" if value >= target
+                                                                     else "not met")  # fmt: skip
+        lines.append(f"| {name} | {shown} | {target:.2f} | {verdict} | {note} |")
+    return [*lines, ""]
+
+
+def ppo_section(r: dict) -> dict | None:
+    """An ``analysis.bench`` report's PPO training section (``ppo_training``; older reports kept it under
+    ``ppo_vs_sb3``, which is now the ratio), or None."""
+    if isinstance(r.get("ppo_training"), dict):
+        return r["ppo_training"]
+    return r["ppo_vs_sb3"] if isinstance(r.get("ppo_vs_sb3"), dict) else None
+
+
 def thread_sentence(result: dict) -> str:
     """The agents' thread settings and layouts, in words (for the output and BENCHMARKS.md)."""
     th = result["threads"]
     layout = "channels-last" if result["ppo_belief_channels_last"] else "torch's default"
+    shards = th.get("ppo_belief_update_shards", 1)
+    update = f"{th['ppo_belief_update']} in its update"
+    if shards > 1:
+        update = f"{th['ppo_belief_update']} in each of its update's {shards} shard threads"
+    tried = result.get("sb3_sps_by_threads")
+    sb3 = f"SB3 {th['sb3']} throughout"
+    if tried:
+        sb3 += " (the faster for it of " + ", ".join(f"{n}: {v:.1f} steps/s" for n, v in tried.items())
+        sb3 += ")"
     return (
-        f"Torch threads: PPO-Belief {th['ppo_belief_rollout']} in its rollout and {th['ppo_belief_update']} "
-        f"in its update (its thread policy), SB3 {th['sb3']} throughout (this process's default: "
-        f"{th['process_default']}); PPO-Belief's CNN memory layout: {layout}, SB3's: torch's default."
+        f"Torch threads: PPO-Belief {th['ppo_belief_rollout']} in its rollout and {update} (its thread "
+        f"policy), {sb3}; this process's default: {th['process_default']}. PPO-Belief's CNN memory layout: "
+        f"{layout}, SB3's: torch's default."
     )
 
 
@@ -284,7 +331,7 @@ def markdown_lines(result: dict) -> list[str]:
         f"| s per iteration (wall / CPU): update | {a['update_s']:.2f} / {a['update_cpu_s']:.2f} | "
         f"{b['update_s']:.2f} / {b['update_cpu_s']:.2f} | |",
         "",
-        f"Issue 11's target, {result['target_speedup']}x: {'met' if result['meets_target'] else 'not met'}.",
+        f"Target, {result['target_speedup']}x: {'met' if result['meets_target'] else 'not met'}.",
         "",
     ]
     return lines

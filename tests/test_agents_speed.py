@@ -83,7 +83,8 @@ def weights(tmp_path, name):
 
 def test_each_phase_runs_with_its_own_thread_count_and_the_callers_settings_come_back(tmp_path, monkeypatch):
     """Rollout steps and rollout forwards run with --torch-threads, the update's forwards with
-    --update-threads; afterwards the caller has its own thread count and deterministic mode again."""
+    --update-threads (in every shard's thread); afterwards the caller has its own thread count and
+    deterministic mode again."""
     rollout_threads: list[int] = []
     forwards: list[tuple[bool, int]] = []  # (inside inference mode: a rollout forward, threads)
     forward = pb.Agent.get_action_and_value
@@ -107,8 +108,8 @@ def test_each_phase_runs_with_its_own_thread_count_and_the_callers_settings_come
     rollout = {n for inference, n in forwards if inference}
     update = {n for inference, n in forwards if not inference}
     assert rollout == {1} and update == {2}
-    # 2 updates x 2 epochs x 2 minibatches of update forwards
-    assert sum(not inference for inference, _ in forwards) == 8
+    # 2 updates x 2 epochs x 2 minibatches x 2 shards (agents/shards.py: one forward per shard's thread)
+    assert sum(not inference for inference, _ in forwards) == 16
 
 
 @pytest.mark.parametrize("settings", [dict(update_threads=2), dict(channels_last=False)], ids=str)
@@ -135,19 +136,21 @@ def test_channels_last_is_the_same_network_up_to_rounding(tmp_path):
 
 @pytest.mark.parametrize("module", [pb, ppo_gru], ids=["ppo_belief", "ppo_gru"])
 def test_a_checkpoint_from_before_the_speed_settings_resumes_with_its_own_numerics(tmp_path, module):
-    """A checkpoint whose Args lack update_threads and channels_last (written before they existed) is
+    """A checkpoint whose Args lack update_threads, update_shards and channels_last (written before they existed) is
     resumed in the layout it was trained in: it continues exactly as an uninterrupted run with
     --no-channels-last does."""
     common = (
         "--total-timesteps 96 --num-envs 2 --num-steps 16 --num-minibatches 2 --checkpoint-every 1 "
         "--eval-every 0 --final-eval-episodes 2 --no-progress --seed 7 --max-steps 6 --no-channels-last"
     ).split()
+    if module is pb:  # what a checkpoint from before --update-shards ran: a one-thread update
+        common.extend(["--update-shards", "1"])
     module.main([*common, "--output-dir", str(tmp_path / "a")])
     module.main([*common, "--output-dir", str(tmp_path / "b"), "--stop-after-updates", "1"])
     path = tmp_path / "b" / "checkpoint.pt"
     ckpt = torch.load(path, weights_only=True)
     for name in shared.LEGACY_DEFAULTS:
-        del ckpt["args"][name]
+        ckpt["args"].pop(name, None)
     torch.save(ckpt, path)
     if module is pb:
         assert shared.resumed_args(pb.Args(resume=str(path)), ckpt).channels_last is False

@@ -217,4 +217,5 @@ def test_each_agent_trains_with_its_own_thread_setting_in_its_own_turns():
     assert result["threads_seen_in_rollouts"] == {"ppo_belief": [1], "sb3": [2]}
     assert result["ppo_belief_channels_last"] is True
     md = "\n".join(bench_ppo.markdown_lines(result))
-    assert "PPO-Belief 1 in its rollout and 2 in its update" in md and "SB3 2 throughout" in md
+    assert "PPO-Belief 1 in its rollout and 2 in each of its update's 2 shard threads" in md
+    assert "SB3 2 throughout" in md and result["threads"]["ppo_belief_update_shards"] == 2

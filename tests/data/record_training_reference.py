@@ -43,12 +43,13 @@ def scalars(run_dir: Path) -> dict[str, list]:
     }
 
 
-def run(agent: str, out_dir: Path) -> dict:
-    """One agent's short run in ``out_dir``, summarised as the reference stores it."""
+def run(agent: str, out_dir: Path, extra: tuple[str, ...] = ()) -> dict:
+    """One agent's short run in ``out_dir`` (``extra``: flags after ``ARGV``), summarised as the reference
+    stores it."""
     from safetensors.torch import load_file
 
     module = importlib.import_module(f"agents.{agent}")
-    summary = module.main([*ARGV, "--output-dir", str(out_dir)])
+    summary = module.main([*ARGV, *extra, "--output-dir", str(out_dir)])
     config = json.loads((out_dir / "policy" / "config.json").read_text())
     weights = load_file(out_dir / "policy" / "model.safetensors")
     return {
