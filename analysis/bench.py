@@ -782,6 +782,10 @@ def headline(r: dict) -> dict:
         out.update(ppo_steps_per_s=ppo, sb3_steps_per_s=sb3, ppo_vs_sb3=round(ppo / sb3, 4))
         if limit:
             out["ppo_over_limit"] = round(ppo / limit, 4)
+        one = section.get("one_shard")
+        if one:  # the update before agents/shards.py, each measured against SB3 in turns
+            out["ppo_one_shard_steps_per_s"] = one["ppo_belief_sps"]
+            out["ppo_one_shard_vs_sb3"] = one["ppo_vs_sb3_speedup"]
     return out
 
 
@@ -824,6 +828,8 @@ class Args:
     sb3: bool = False
     """also PPO-Belief training against Stable-Baselines3 PPO, 18 iterations (analysis.bench_ppo; pip install
     -e ".[sb3]"; --quick measures it with 2)"""
+    training: bool = True
+    """with --quick: also the PPO training figures (--no-training skips them; they need the sb3 extra)"""
     particle_only: bool = False
     """measure only the particle filter against filterpy (JSON only: no tables, no baseline)"""
     fidelity: bool = False
@@ -894,7 +900,7 @@ def bench(args: Args) -> int:
         print("fidelity:", json.dumps(report["fidelity"]), flush=True)
     if args.every_filter:
         report["every_filter"] = every_filter_ms(BATCHES[:2] if args.quick else BATCHES)
-    if args.sb3 or args.quick:
+    if args.sb3 or (args.quick and args.training):
         from analysis.bench_ppo import bench_section
 
         report["ppo_training"] = bench_section(quick=args.quick, log=lambda s: print(s, flush=True))

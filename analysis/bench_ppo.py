@@ -968,17 +968,26 @@ def ppo_throughput(
 def bench_section(quick: bool = False, log=print) -> dict:
     """What ``analysis.bench`` records: :func:`ppo_throughput` (2 timed iterations each with ``quick``, else
     18) once per SB3 torch thread count (1 and one per CPU core), kept for the count at which SB3 was
-    faster (the issue's rule: SB3 at its better setting), with every count's SB3 steps/s in
-    ``sb3_sps_by_threads``; or ``{"skipped": why}`` where Stable-Baselines3 is not installed."""
+    faster (SB3 at its better setting), with every count's SB3 steps/s in ``sb3_sps_by_threads``; then
+    once more with PPO-Belief's one-thread update (``--update-shards 1``, the update before the shards)
+    against SB3 at that count, in ``one_shard``; or ``{"skipped": why}`` where Stable-Baselines3 is not
+    installed."""
     counts = sorted({1, os.cpu_count() or 1})
+    updates = 2 if quick else 18
     try:
-        runs = {n: ppo_throughput(updates=2 if quick else 18, sb3_threads=n, log=log) for n in counts}
+        runs = {n: ppo_throughput(updates=updates, sb3_threads=n, log=log) for n in counts}
     except SB3MissingError as err:
         log(f"PPO-Belief vs SB3 PPO: skipped ({err})")
         return {"skipped": str(err)}
     best = max(counts, key=lambda n: runs[n]["sb3_ppo_sps"])
-    return {**runs[best], "sb3_sps_by_threads": {str(n): runs[n]["sb3_ppo_sps"] for n in counts},
-            "ppo_belief_sps_by_sb3_threads": {str(n): runs[n]["ppo_belief_sps"] for n in counts}}  # fmt: skip
+    one = ppo_throughput(updates=updates, sb3_threads=best, update_shards=1, log=log)
+    return {
+        **runs[best],
+        "sb3_sps_by_threads": {str(n): runs[n]["sb3_ppo_sps"] for n in counts},
+        "ppo_belief_sps_by_sb3_threads": {str(n): runs[n]["ppo_belief_sps"] for n in counts},
+        "one_shard": {k: one[k] for k in ("ppo_belief_sps", "sb3_ppo_sps", "ppo_vs_sb3_speedup",
+                                          "profile_median_s_per_iteration")},  # fmt: skip
+    }
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -259,6 +259,10 @@ def headline_lines(r: dict) -> list[str]:
         ("PPO-Belief training steps/s / physics limit (uncluttered)", r.get("ppo_over_limit"),
          TARGETS["ppo_over_limit"], f"limit {r['physics_limit_steps_per_s']:.0f} agent steps/s"),
     ]  # fmt: skip
+    if r.get("ppo_one_shard_vs_sb3") is not None:
+        rows.insert(1, ("the same with the one-thread update (`--update-shards 1`), against SB3 again",
+                        r["ppo_one_shard_vs_sb3"], TARGETS["ppo_vs_sb3"],
+                        f"{r['ppo_one_shard_steps_per_s']:.0f} steps/s"))  # fmt: skip
     for scene, v in r["shipped_over_noop"].items():
         rows.append((f"vector env, shipped filter / no-op filter ({scene})", v, TARGETS["shipped_over_noop"], ""))
     for scene, v in r["noop_over_limit"].items():

@@ -32,7 +32,7 @@ def _positive(x) -> bool:
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    argv = ["--quick", "--presets", "uncluttered", "--seconds", "0.02", "--repeats", "1"]
+    argv = ["--quick", "--no-training", "--presets", "uncluttered", "--seconds", "0.02", "--repeats", "1"]
     assert bench.main([*argv, "--json", str(out / "b.json"), "--markdown", str(out / "B.md")]) == 0
     return json.loads((out / "b.json").read_text()), (out / "B.md").read_text(), out
 
@@ -162,3 +162,28 @@ def test_unreadable_json_is_a_user_error(tmp_path, capsys):
             bench.main(argv)
         assert err.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "B.md").exists()
+
+
+def test_training_speed_keys_are_the_runs_own_figures(report):
+    r, md, _ = report
+    assert r["physics_limit_steps_per_s"] == r["physics_agent_steps_per_s"]["uncluttered"]
+    assert r["shipped_over_noop"] == r["ratios"]["vec_filter_over_noop"]
+    assert r["noop_over_limit"] == r["ratios"]["vec_noop_over_physics"]
+    # --no-training: measured nothing of PPO, and says so rather than inventing a figure
+    assert "ppo_training" not in r
+    assert all(r[k] is None for k in ("ppo_steps_per_s", "sb3_steps_per_s", "ppo_vs_sb3", "ppo_over_limit"))
+    assert "## Training speed against its targets" in md and "not measured" in md
+
+
+def test_headline_divides_the_training_figures_from_one_section():
+    r = {
+        "physics_agent_steps_per_s": {"uncluttered": 2000.0, "mesh": 900.0},
+        "ratios": {"vec_filter_over_noop": {"uncluttered": 0.5}, "vec_noop_over_physics": {"uncluttered": 0.6}},
+        "ppo_training": {"ppo_belief_sps": 500.0, "sb3_ppo_sps": 400.0,
+                         "one_shard": {"ppo_belief_sps": 420.0, "ppo_vs_sb3_speedup": 1.05}},
+    }  # fmt: skip
+    h = bench.headline(r)
+    assert h["ppo_vs_sb3"] == 1.25 and h["ppo_over_limit"] == 0.25 and h["physics_limit_steps_per_s"] == 2000.0
+    assert h["ppo_one_shard_vs_sb3"] == 1.05 and h["shipped_over_noop"] == {"uncluttered": 0.5}
+    skipped = bench.headline({**r, "ppo_training": {"skipped": "no sb3"}})
+    assert skipped["ppo_vs_sb3"] is None and skipped["ppo_steps_per_s"] is None

@@ -219,3 +219,23 @@ def test_each_agent_trains_with_its_own_thread_setting_in_its_own_turns():
     md = "\n".join(bench_ppo.markdown_lines(result))
     assert "PPO-Belief 1 in its rollout and 2 in each of its update's 2 shard threads" in md
     assert "SB3 2 throughout" in md and result["threads"]["ppo_belief_update_shards"] == 2
+
+
+def test_bench_section_keeps_sb3_at_its_faster_thread_count(monkeypatch):
+    """SB3 at whichever thread count is faster for it; then PPO-Belief's one-thread update against SB3
+    at that count (the fake stands in for the timed runs: the selection is what is tested)."""
+    calls = []
+
+    def fake(updates, sb3_threads, log, update_shards=None):
+        calls.append((sb3_threads, update_shards))
+        sb3 = {1: 300.0, 2: 350.0}.get(sb3_threads, 320.0)
+        ppo = 400.0 if update_shards is None else 330.0
+        return {"ppo_belief_sps": ppo, "sb3_ppo_sps": sb3, "ppo_vs_sb3_speedup": ppo / sb3,
+                "profile_median_s_per_iteration": {}, "threads": {"sb3": sb3_threads}}  # fmt: skip
+
+    monkeypatch.setattr(bench_ppo, "ppo_throughput", fake)
+    monkeypatch.setattr(bench_ppo.os, "cpu_count", lambda: 2)
+    out = bench_ppo.bench_section(quick=True, log=lambda s: None)
+    assert calls == [(1, None), (2, None), (2, 1)]
+    assert out["threads"]["sb3"] == 2 and out["sb3_sps_by_threads"] == {"1": 300.0, "2": 350.0}
+    assert out["one_shard"]["ppo_belief_sps"] == 330.0
