@@ -189,7 +189,10 @@ class LossTerms:
 
 
 def normalised(advantages: torch.Tensor) -> torch.Tensor:
-    """``(A - mean A) / (std A + 1e-8)``, over one minibatch."""
+    """``(A - mean A) / (std A + 1e-8)`` over one minibatch; a single sample, which has no std (PPO-GRU's
+    masked sequences can leave one), is returned as it is."""
+    if len(advantages) < 2:
+        return advantages
     return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
 
 
@@ -201,14 +204,14 @@ def ppo_loss(args, newlogprob, entropy, newvalue, old_logprob, advantages, retur
     ``L = E[max(-A r, -A clip(r, 1 - eps, 1 + eps))] - c_ent E[H] + c_v L_V`` where
     ``L_V = 0.5 E[max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2)]`` (``--clip-vloss``) or
     ``0.5 E[(V - R)^2]``. The KL estimates are ``E[-log r]`` and ``E[(r - 1) - log r]``. The advantages
-    are normalised first where ``normalise`` (None: ``args.norm_adv``) and there are two or more."""
+    are normalised first (:func:`normalised`) where ``normalise`` (None: ``args.norm_adv``)."""
     logratio = newlogprob - old_logprob
     ratio = logratio.exp()
     with torch.no_grad():
         old_approx_kl = (-logratio).mean()
         approx_kl = ((ratio - 1) - logratio).mean()
         clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean().item()
-    if (args.norm_adv if normalise is None else normalise) and len(advantages) > 1:
+    if args.norm_adv if normalise is None else normalise:
         advantages = normalised(advantages)
     pg_loss = torch.max(
         -advantages * ratio, -advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
@@ -286,7 +289,7 @@ def sharded_minibatch_step(args, shards, optimizer, clipfracs: list, forward, *o
     minibatch first; each part's loss is the mean over its samples, and the parts' gradients and loss
     terms are combined weighted by their sizes. With one shard this is exactly :func:`minibatch_step`."""
     old_logprob, advantages, returns, old_values = old
-    if args.norm_adv and len(advantages) > 1:
+    if args.norm_adv:
         advantages = normalised(advantages)
     parts = shards.split(len(advantages))
     sizes = [p.stop - p.start for p in parts]

@@ -105,6 +105,25 @@ def test_two_shard_step_matches_one_shard_and_repeats_bit_for_bit():
     assert t2.clipfrac == pytest.approx(t1.clipfrac)
 
 
+def test_consecutive_steps_track_the_one_shard_run():
+    """Each step's replicas start from the model's current weights: three optimiser steps on three batches
+    with two shards stay within rounding of three one-shard steps."""
+    args = pb.Args()
+    runs = []
+    for shards in (1, 2):
+        model, opt = fresh()
+        sg = ShardedGradients(model, shards)
+        for k in range(3):
+            x, a, old = batch(seed=k)
+            ppo_core.sharded_minibatch_step(
+                args, sg, opt, [], lambda net, part, x=x, a=a: net.get_action_and_value(x[part], a[part])[1:], *old
+            )
+        sg.close()
+        runs.append(model)
+    for p, q in zip(runs[0].parameters(), runs[1].parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+
+
 def test_a_failing_shard_raises_and_the_workers_are_waited_for():
     model, _ = fresh()
     sg = ShardedGradients(model, 2)

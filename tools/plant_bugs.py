@@ -42,6 +42,7 @@ DRAWER_TESTS = ("tests/test_task_definitions.py", "tests/test_envs_drawer.py")
 METRIC_TESTS = ("tests/test_summarise.py", "tests/test_metrics.py")
 SHIPPED_TESTS = ("tests/test_shipped_filter.py",)
 PPO_MATHS_TESTS = ("tests/test_ppo_maths.py",)
+SHARDS_TESTS = ("tests/test_shards.py",)
 SUCCESS_TESTS = ("tests/test_success_reward.py", "tests/test_task_definitions.py", "tests/test_envs_api.py")
 EVALUATE_TESTS = ("tests/test_success_reward.py", "tests/test_evaluate.py")
 
@@ -290,8 +291,8 @@ MUTANTS = (
         "agents/ppo_core.py",
         (
             (
-                r"advantages = \(advantages - advantages\.mean\(\)\) / \(advantages\.std\(\) \+ 1e-8\)",
-                "advantages = advantages / (advantages.std() + 1e-8)",
+                r"return \(advantages - advantages\.mean\(\)\) / \(advantages\.std\(\) \+ 1e-8\)",
+                "return advantages / (advantages.std() + 1e-8)",
             ),
         ),
         PPO_MATHS_TESTS,
@@ -300,7 +301,7 @@ MUTANTS = (
     Mutant(
         "ppo_adv_norm_of_one_sample",
         "agents/ppo_core.py",
-        ((r"if args\.norm_adv and len\(advantages\) > 1:", "if args.norm_adv:"),),
+        ((r"if len\(advantages\) < 2:\n\s*return advantages\n", ""),),
         PPO_MATHS_TESTS,
         "a one-sample minibatch normalised: std is NaN",
     ),
@@ -376,6 +377,28 @@ MUTANTS = (
         ((r'\("failure" if terminated else "truncation"\)', '("truncation" if terminated else "failure")'),),
         EVALUATE_TESTS,
         "end_frequency's failure and truncation swapped",
+    ),
+    # -- issue 26: the sharded update --------------------------------------------------------------------
+    Mutant(
+        "shards_not_weighted_by_size",
+        "agents/shards.py",
+        ((r"term = g \* \(size / total\)", "term = g / len(grads)"),),
+        SHARDS_TESTS,
+        "shards' gradients averaged equally, though an odd minibatch splits unevenly",
+    ),
+    Mutant(
+        "shards_replica_gradient_dropped",
+        "agents/shards.py",
+        ((r"grads = \[p\.grad\] \+ \[rp\[i\]\.grad for rp in replica_params\]", "grads = [p.grad]"),),
+        SHARDS_TESTS,
+        "only the calling thread's shard reaches the gradient",
+    ),
+    Mutant(
+        "shards_replicas_not_synced",
+        "agents/shards.py",
+        ((r"\n(\s*)q\.copy_\(p\)\n", r"\n\g<1>pass\n"),),
+        SHARDS_TESTS,
+        "the worker replicas keep their first weights (the second minibatch's gradient is stale)",
     ),
 )
 
