@@ -84,7 +84,6 @@ from agents.ppo_core import (  # noqa: E402, F401  (compute_gae, scored_ends, pp
     gradient_step,
     input_channels,
     layer_init,
-    minibatch_step,
     obs_to_tensor,
     ppo_loss,
     scored_ends,

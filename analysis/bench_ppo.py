@@ -67,11 +67,11 @@ from typing import Literal
 
 import numpy as np
 
-from analysis.bench_report import markdown_lines, thread_sentence  # noqa: F401
+from analysis.bench_report import TARGETS, markdown_lines, thread_sentence  # noqa: F401
 from tactile_bayes.cli import UserError, command_line, require, run
 
 SB3_EXTRA = 'pip install -e ".[sb3]"'
-TARGET_SPEEDUP = 2.0  # issue 26: PPO-Belief at least 2x SB3 PPO (issue 11's was 1.2x)
+TARGET_SPEEDUP = TARGETS["ppo_vs_sb3"]  # issue 26: PPO-Belief at least 2x SB3 PPO (issue 11's was 1.2x)
 
 # the optional benchmark extra, imported (with torch) only when used, so that --help answers at once
 SB3_AVAILABLE = importlib.util.find_spec("stable_baselines3") is not None
