@@ -281,22 +281,28 @@ def minibatch_step(args, model, optimizer, clipfracs: list, newlogprob, entropy,
     return terms
 
 
-def sharded_minibatch_step(args, shards, optimizer, clipfracs: list, forward, *old) -> LossTerms:
+def sharded_minibatch_step(args, shards, optimizer, clipfracs: list, forward, *old, parts=None) -> LossTerms:
     """:func:`minibatch_step` with the forward and backward split over ``shards`` (an
-    ``agents.shards.ShardedGradients``). ``forward(module, part)`` returns ``module``'s ``(newlogprob,
-    entropy, newvalue)`` for the minibatch's samples ``part`` (a slice); ``old`` are the minibatch's old
-    log-probabilities, advantages, returns and old values. The advantages are normalised over the whole
-    minibatch first; each part's loss is the mean over its samples, and the parts' gradients and loss
-    terms are combined weighted by their sizes. With one shard this is exactly :func:`minibatch_step`."""
+    ``agents.shards.ShardedGradients``). ``old`` are the minibatch's old log-probabilities, advantages,
+    returns and old values. ``parts`` is ``[(handle, index), ...]``: ``forward(module, handle)`` returns
+    ``module``'s ``(newlogprob, entropy, newvalue)`` for the minibatch's samples ``index`` (a slice or an
+    index tensor into ``old``), in that order; by default one contiguous slice per shard, which is also
+    the handle. PPO-GRU passes groups of whole sequences, since a recurrence cannot be cut at any sample.
+    The advantages are normalised over the whole minibatch first; each part's loss is the mean over its
+    samples, and the parts' gradients and loss terms are combined weighted by their sizes. With one
+    part this is exactly :func:`minibatch_step`."""
     old_logprob, advantages, returns, old_values = old
     if args.norm_adv:
         advantages = normalised(advantages)
-    parts = shards.split(len(advantages))
-    sizes = [p.stop - p.start for p in parts]
+    n = len(advantages)
+    if parts is None:
+        parts = [(s, s) for s in shards.split(n)]
+    sizes = [len(range(n)[i]) if isinstance(i, slice) else int(i.numel()) for _, i in parts]
 
     def loss_fn(module, part):
-        return ppo_loss(args, *forward(module, part), old_logprob[part], advantages[part], returns[part],
-                        old_values[part], normalise=False)  # fmt: skip
+        handle, i = part
+        return ppo_loss(args, *forward(module, handle), old_logprob[i], advantages[i], returns[i],
+                        old_values[i], normalise=False)  # fmt: skip
 
     terms = shards.backward(loss_fn, parts, sizes)
     if len(terms) == 1:

@@ -24,6 +24,8 @@ Recurrent PPO details:
   and the input channels from ``agents/ppo_core.py``; the run's folder, logs, checkpoints, resume,
   export and the CPU speed settings ``--torch-threads``, ``--update-threads`` and ``--channels-last``
   (for the encoder) from ``agents/common.py``. The agents never import each other.
+* ``--update-shards`` (``agents/shards.py``) splits each minibatch over threads as PPO-Belief does, but
+  by whole sequences: each shard replays its own sub-environments from their initial hidden states.
 """
 
 from __future__ import annotations
@@ -48,9 +50,10 @@ from agents.ppo_core import (  # noqa: E402
     TrainedPolicy,
     input_channels,
     layer_init,
-    minibatch_step,
     obs_to_tensor,
+    sharded_minibatch_step,
 )
+from agents.shards import ShardedGradients  # noqa: E402
 from tactile_bayes.cli import ArgumentError, call  # noqa: E402
 
 AGENT_NAME = "ppo-gru"
@@ -119,7 +122,10 @@ class Args:
     torch_threads: int = 1
     """torch intra-op threads outside the PPO update (rollout forwards, evaluation)"""
     update_threads: int = 1
-    """torch intra-op threads during the PPO update, where no env runs (0: one per usable core)"""
+    """torch intra-op threads of each update shard, where no env runs (0: one per usable core)"""
+    update_shards: int = 2
+    """threads the PPO update's minibatches are split over, whole sequences each (``agents/shards.py``;
+    1: one thread, the numerics of runs before this option)"""
     channels_last: bool = True
     """keep the encoder's parameters in channels-last memory layout (as ppo_belief.py)"""
     output_dir: str | None = None
@@ -272,6 +278,17 @@ class GRUAgent(nn.Module):
         return action, dist.log_prob(action), dist.entropy(), self.critic(out).squeeze(-1), hidden
 
 
+def sequence_parts(shards: ShardedGradients, valid: torch.Tensor) -> list[tuple[slice, torch.Tensor]]:
+    """A minibatch of whole sequences, ``valid`` ``(T, E)``, cut for ``shards``: ``[(group, index), ...]``,
+    one per shard with a valid step, where ``group`` slices the ``E`` sequences and ``index`` holds the
+    positions of its sequences' valid steps among the minibatch's valid steps in time-major order (the
+    order of the minibatch's losses)."""
+    steps, envs = valid.shape
+    seq = torch.arange(envs, device=valid.device).repeat(steps)[valid.reshape(-1)]
+    parts = [(g, ((seq >= g.start) & (seq < g.stop)).nonzero().squeeze(-1)) for g in shards.split(envs)]
+    return [(g, i) for g, i in parts if len(i)]
+
+
 def config_from_args(args: dict, agent: str = AGENT_NAME) -> dict:
     """The policy config of a training checkpoint's Args."""
     a = Args(**{k: v for k, v in args.items() if k not in common.REMOVED_FIELDS})
@@ -371,6 +388,8 @@ def train(args: Args) -> dict:
         def make_policy(seed):
             return RecurrentPolicy(model, config, device=device, seed=seed)
 
+        shards = ShardedGradients(model, args.update_shards, update_threads)
+
         obs_buf = torch.zeros((T, B, len(channels), 64, 64), device=device)
         tac_buf = torch.zeros((T, B, *tactile_shape), device=device)
         prev_buf = torch.zeros((T, B), dtype=torch.long, device=device)
@@ -434,20 +453,26 @@ def train(args: Args) -> dict:
                     m = buf.valid[:, mb_envs].reshape(-1)
                     if not m.any():
                         continue
-                    _, newlogprob, entropy, newvalue, _ = model.get_action_and_value(
-                        obs_buf[:, mb_envs].reshape((-1, len(channels), 64, 64)),
-                        tac_buf[:, mb_envs].reshape((-1, *tactile_shape)),
-                        prev_buf[:, mb_envs].reshape(-1),
-                        initial_hidden[:, mb_envs],
-                        start_buf[:, mb_envs].reshape(-1),
-                        buf.actions[:, mb_envs].reshape(-1),
-                    )
-                    # (T, B) buffers -> this minibatch's valid steps, in the order of its sequences
+
+                    def forward(net, group, envs=mb_envs):  # a group of whole sequences, on one shard's thread
+                        e = envs[group]
+                        _, newlogprob, entropy, newvalue, _ = net.get_action_and_value(
+                            obs_buf[:, e].reshape((-1, len(channels), 64, 64)),
+                            tac_buf[:, e].reshape((-1, *tactile_shape)),
+                            prev_buf[:, e].reshape(-1),
+                            initial_hidden[:, e],
+                            start_buf[:, e].reshape(-1),
+                            buf.actions[:, e].reshape(-1),
+                        )
+                        keep = buf.valid[:, e].reshape(-1)  # (T, B) buffers -> the group's valid steps
+                        return newlogprob[keep], entropy[keep], newvalue[keep]
+
                     old_logp, adv, ret, old_val = (
                         x[:, mb_envs].reshape(-1)[m] for x in (buf.logprobs, advantages, returns, buf.values)
                     )
-                    loss_terms = minibatch_step(args, model, optimizer, clipfracs, newlogprob[m], entropy[m],
-                                                newvalue[m], old_logp, adv, ret, old_val)  # fmt: skip
+                    loss_terms = sharded_minibatch_step(args, shards, optimizer, clipfracs, forward, old_logp,
+                                                        adv, ret, old_val,
+                                                        parts=sequence_parts(shards, buf.valid[:, mb_envs]))  # fmt: skip
                 if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                     break
             torch.set_num_threads(args.torch_threads)
@@ -455,7 +480,9 @@ def train(args: Args) -> dict:
             run.log_update(optimizer, loss_terms, clipfracs)
             run.maybe_evaluate(update, model, make_policy, eval_env)
             if run.boundary(update, model, optimizer, rng, config, update_threads):
+                shards.close()
                 return run.stop(update, train_env, eval_env)
+        shards.close()
         return run.finish(model, config, make_policy, train_env, eval_env)
 
 

@@ -23,6 +23,7 @@ same seed and shard count give the same bits on a quiet or a loaded machine.
 from __future__ import annotations
 
 import copy
+import weakref
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -45,6 +46,8 @@ class ShardedGradients:
                 shards - 1, thread_name_prefix="update-shard", initializer=torch.set_num_threads,
                 initargs=(self.threads,),
             )  # fmt: skip
+            # a run that raises before close() must not leave idle threads behind for the interpreter's life
+            weakref.finalize(self, self._pool.shutdown, wait=False)
 
     def split(self, n: int) -> list[slice]:
         """Contiguous, near-equal slices of ``range(n)``, at most one per shard and none empty."""

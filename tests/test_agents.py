@@ -389,6 +389,7 @@ def test_gru_training_rollout_marks_episode_starts_exactly(tmp_path, monkeypatch
     flags = (
         "--total-timesteps 32 --num-envs 2 --num-minibatches 1 --num-steps 16 --max-steps 2 --eval-every 0 "
         "--final-eval-episodes 1 --update-epochs 1 --no-progress --env-filter uniform"
+        " --update-shards 1"  # one replay of the whole minibatch; the shards' replays are test_shards.py's
     )
     ppo_gru.main([*flags.split(), "--output-dir", str(tmp_path / "g")])
     rollout, replay = seen[:16], seen[16]

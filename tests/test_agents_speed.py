@@ -143,8 +143,7 @@ def test_a_checkpoint_from_before_the_speed_settings_resumes_with_its_own_numeri
         "--total-timesteps 96 --num-envs 2 --num-steps 16 --num-minibatches 2 --checkpoint-every 1 "
         "--eval-every 0 --final-eval-episodes 2 --no-progress --seed 7 --max-steps 6 --no-channels-last"
     ).split()
-    if module is pb:  # what a checkpoint from before --update-shards ran: a one-thread update
-        common.extend(["--update-shards", "1"])
+    common.extend(["--update-shards", "1"])  # what a checkpoint from before --update-shards ran: one thread
     module.main([*common, "--output-dir", str(tmp_path / "a")])
     module.main([*common, "--output-dir", str(tmp_path / "b"), "--stop-after-updates", "1"])
     path = tmp_path / "b" / "checkpoint.pt"

@@ -157,3 +157,107 @@ def short_run(tmp_path, name, *extra):
 def test_same_seed_and_shards_give_the_same_bits(tmp_path):
     a, b = short_run(tmp_path, "a"), short_run(tmp_path, "b")
     assert a["args"]["update_shards"] == 2 and a["sha256"] == b["sha256"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# PPO-GRU: shards of whole sequences
+
+
+def gru_minibatch(steps: int = 6, envs: int = 3, seed: int = 0):
+    """A minibatch of ``envs`` sequences of ``steps``, with an episode start mid-sequence and masked
+    (autoreset) steps, as ``ppo_gru.train`` holds it: (T, E) buffers."""
+    from agents import ppo_gru
+
+    g = torch.Generator().manual_seed(seed)
+    torch.manual_seed(seed)
+    model = ppo_gru.GRUAgent(2, 8, 4, hidden=16)
+    data = {
+        "images": torch.rand(steps, envs, 2, 64, 64, generator=g),
+        "tactile": torch.randn(steps, envs, 8, generator=g),
+        "prev": torch.randint(0, 5, (steps, envs), generator=g),
+        "start": torch.zeros(steps, envs, dtype=torch.bool),
+        "actions": torch.randint(0, 4, (steps, envs), generator=g),
+        "valid": torch.ones(steps, envs, dtype=torch.bool),
+        "h0": torch.randn(1, envs, 16, generator=g),
+    }
+    data["start"][3, 0] = data["start"][2, 2] = True
+    data["valid"][2, 0] = data["valid"][1, 2] = False  # the autoreset steps before those starts
+    n = int(data["valid"].sum())
+    old = (torch.randn(n, generator=g) - 1.4, torch.randn(n, generator=g), torch.randn(n, generator=g),
+           torch.randn(n, generator=g))  # fmt: skip
+    return model, data, old
+
+
+def gru_forward(net, envs, d):
+    """``net``'s outputs on sequences ``envs``' valid steps, time-major (ppo_gru.train's forward)."""
+    _, logp, ent, v, _ = net.get_action_and_value(
+        d["images"][:, envs].reshape(-1, 2, 64, 64), d["tactile"][:, envs].reshape(-1, 8),
+        d["prev"][:, envs].reshape(-1), d["h0"][:, envs], d["start"][:, envs].reshape(-1),
+        d["actions"][:, envs].reshape(-1),
+    )  # fmt: skip
+    keep = d["valid"][:, envs].reshape(-1)
+    return logp[keep], ent[keep], v[keep]
+
+
+def test_sequence_parts_cover_the_valid_steps_once_in_the_losses_order():
+    from agents import ppo_gru
+
+    valid = torch.tensor([[1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 1, 1]], dtype=torch.bool)
+    sg = ShardedGradients(torch.nn.Linear(2, 2), 2)
+    parts = ppo_gru.sequence_parts(sg, valid)
+    sg.close()
+    # valid steps time-major: (t0: e0 e1) (t1: e0 e2) (t2: e1 e2) (t3: e0 e1 e2); sequences {0, 1} and {2}
+    assert [g for g, _ in parts] == [slice(0, 2), slice(2, 3)]
+    assert parts[0][1].tolist() == [0, 1, 2, 4, 6, 7] and parts[1][1].tolist() == [3, 5, 8]
+    one = ShardedGradients(torch.nn.Linear(2, 2), 1)
+    assert [(g, i.tolist()) for g, i in ppo_gru.sequence_parts(one, valid)] == [(slice(0, 3), list(range(9)))]
+    one.close()
+
+
+@pytest.mark.parametrize("shards", [2, 3])
+def test_gru_sharded_gradient_is_the_whole_minibatch_gradient(shards):
+    """Brute force: every sequence replayed on one module, one loss over all valid steps."""
+    from agents import ppo_gru
+
+    args = ppo_gru.Args()
+    model, d, old = gru_minibatch()
+    everything = torch.arange(3)
+    loss, _ = ppo_core.ppo_loss(args, *gru_forward(model, everything, d), *old)
+    want = torch.autograd.grad(loss, list(model.parameters()))
+    sg = ShardedGradients(model, shards)
+    parts = ppo_gru.sequence_parts(sg, d["valid"])
+    adv = ppo_core.normalised(old[1])
+
+    def loss_fn(net, part):
+        group, i = part
+        return ppo_core.ppo_loss(args, *gru_forward(net, everything[group], d), old[0][i], adv[i], old[2][i],
+                                 old[3][i], normalise=False)  # fmt: skip
+
+    sg.backward(loss_fn, parts, [len(i) for _, i in parts])
+    sg.close()
+    for p, g in zip(model.parameters(), want, strict=True):
+        torch.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-6)
+
+
+def test_gru_one_shard_step_is_exactly_minibatch_step_and_two_shards_repeat():
+    from agents import ppo_gru
+
+    args = ppo_gru.Args()
+    everything = torch.arange(3)
+
+    def step(shards):
+        model, d, old = gru_minibatch()
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3, eps=1e-5)
+        if shards == 0:  # the update before --update-shards
+            ppo_core.minibatch_step(args, model, opt, [], *gru_forward(model, everything, d), *old)
+            return model
+        sg = ShardedGradients(model, shards)
+        ppo_core.sharded_minibatch_step(args, sg, opt, [], lambda net, g: gru_forward(net, everything[g], d),
+                                        *old, parts=ppo_gru.sequence_parts(sg, d["valid"]))  # fmt: skip
+        sg.close()
+        return model
+
+    before, one, two, again = step(0), step(1), step(2), step(2)
+    for p, q, r, s in zip(before.parameters(), one.parameters(), two.parameters(), again.parameters(),
+                          strict=True):  # fmt: skip
+        assert torch.equal(p, q) and torch.equal(r, s)

@@ -52,7 +52,7 @@ def test_short_run_matches_the_recorded_one(tmp_path, agent):
     same(without_digest(record.run(agent, tmp_path / agent)), without_digest(REFERENCE[agent]), agent)
 
 
-@pytest.mark.parametrize("agent", ["ppo_belief", "ppo_predict"])
+@pytest.mark.parametrize("agent", record.AGENTS)
 def test_single_shard_update_matches_the_recorded_one(tmp_path, agent):
     """``--update-shards 1``, the one-thread update the reference was recorded with, within 1e-5 too."""
     got = record.run(agent, tmp_path / agent, ("--update-shards", "1"))
