@@ -1,32 +1,42 @@
-"""Regenerate the paper's tables and figures from the results tree of ``analysis.sweep``.
+"""Regenerate the paper's tables and figures from the results trees of ``analysis.sweep``.
 
     python paper_figures/make_all.py                 # from the committed results (a few minutes at most)
     python paper_figures/make_all.py --run           # first run the missing jobs through the sweep
     python paper_figures/make_all.py --run --sweep-args="--total-timesteps 100000 --episodes 2000"
     python paper_figures/make_all.py --run --sweep-args="--dry-run"   # list the plan's jobs, run none
 
+Two trees: ``--results`` (``results/sweep-margin16``), the tabletop default, where the hand starts 16 px
+inside the image (``start_margin=16``); and ``--whole-image-results`` (``results/sweep``), the
+whole-image variant (``start_margin=0``) and the drawer, which has no start margin. A tabletop evaluation
+in a tree at another margin than the tree's is an error.
+
 Writes into ``paper_figures/``:
 
 * ``table1.md`` (active localisation), ``table2.md`` (navigation, with mean episode lengths),
-  ``table3.md`` (PPO-Belief under transition and observation noise), ``table_drawer.md`` (opening
-  rates): the paper's number beside ours in every cell, mean episodic reward x 100 +- standard error.
-  A cell with no result says "not run".
+  ``table3.md`` (PPO-Belief under transition and observation noise), from the default tree, and
+  ``table_drawer.md`` (opening rates; an agent's drawer rows from the default tree where it has them,
+  else from the whole-image tree): the paper's number beside ours in every cell, mean episodic reward
+  x 100 +- standard error. A cell with no result says "not run". Tables I and II end with PPO-Belief's
+  success minus PPO-GRU's and PPO-Predict's over training seeds, with a 95 % stratified-bootstrap CI.
+* ``table1_whole_image.md``, ``table2_whole_image.md``, ``table3_whole_image.md``: the same tables on the
+  whole image, from the whole-image tree.
 * ``fig3_training.png``: evaluation success against environment steps and against wall-clock, per agent
   and task (mean over training seeds, 95 % bootstrap band over seeds), and the final success (each
   seed's uncluttered evaluation, the tables' episodes) as the interquartile mean with
-  stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds.
+  stratified-bootstrap 95 % CIs (``rliable``) where an agent has >= 2 seeds; the default tree's (the
+  drawer's as in its table).
 * ``fig4_belief_sequence.png``: one PPO-Belief episode per task (localisation, navigation), the belief
   over the depth image at each step, the true and estimated pixels and the trajectory.
-* ``table_boundary.md``: PPO-Belief localisation per training seed under the shipped belief boundary
-  ("stay", the sweep's evaluations) and under ``--belief-boundary exit`` (the experiment's evaluations in
-  ``results/experiments/belief-boundary-exit/s<seed>/eval_<scene>.json``), with the paired differences.
+* ``table_boundary.md``: PPO-Belief localisation on the whole image per training seed under the shipped
+  belief boundary ("stay", the whole-image tree's evaluations) and under ``--belief-boundary exit`` (the
+  experiment's evaluations in ``results/experiments/belief-boundary-exit/s<seed>/eval_<scene>.json``),
+  with the paired differences.
 * ``SUMMARY.md``: what was found, the paper's claimed orderings checked against our standard errors.
 
-and ``RESULTS.md`` at the top of the repository (``--results-md``): the findings that matter, the
-localisation results with starts 16 px inside the image (``results/experiments/start-margin-16/``), the
-blind-search bound of both start variants (``results/blind_search/``), the contact summary
-(``results/contact/``), the tables above and the filters on random walks (``results/filters/``), every
-number read from those JSONs.
+and ``RESULTS.md`` at the top of the repository (``--results-md``): the findings that matter, the tables
+at the tabletop default, the blind-search bound of both start variants (``results/blind_search/``), the
+contact summary (``results/contact/``), the whole-image tables and the filters on random walks
+(``results/filters/``), every number read from those JSONs.
 
 Where a cell holds several training seeds, ours is the mean of the seeds' means and its standard
 error ``sqrt(sum se_i^2) / k`` (the episodes' sampling error of that mean for these k policies).
@@ -35,6 +45,7 @@ Policies trained by the sweep are preferred; the shipped ones are used where no 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import math
@@ -42,7 +53,7 @@ import os
 import shlex
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 if __package__ in (None, ""):  # run as `python paper_figures/make_all.py`
@@ -102,13 +113,17 @@ PAPER_NOISE = {
     ("localization", "on", 0.05): (94.38, 0.23), ("navigation", "on", 0.05): (86.78, 0.33),
 }  # fmt: skip
 NOT_LEGIBLE = "not legible in the paper"
-WHOLE = "whole image"  # the tables' variant: starts anywhere on the image (start_margin=0)
-MARGIN = 16  # the start-margin experiment's margin, the tabletop tasks' default
+WHOLE = "whole image"  # the second variant: starts anywhere on the image (start_margin=0)
+MARGIN = 16  # the tabletop tasks' default start margin
+DEFAULT = f"tabletop default: starts {MARGIN} px inside the image"
+DIFF_OTHERS = ("ppo-gru", "ppo-predict")  # the agents PPO-Belief's success is compared with over seeds
+BOOTSTRAP_REPS = 2000
 
 
 # The jobs of `--run`: Tables I-II and Fig. 3 (3 seeds), Table III (seed 1), the drawer table, with the
 # budgets of the committed results (REPRODUCTION.md), so that a missing seed is trained like the others.
-# --sweep-args come last and override them.
+# Its tabletop jobs run at both start margins (run_plan), each into its own tree; --sweep-args come last
+# and override them.
 def training_budget(total_timesteps: int) -> list[str]:
     return ["--total-timesteps", str(total_timesteps), "--eval-every", "50", "--eval-episodes", "64",
             "--final-eval-episodes", "500"]  # fmt: skip
@@ -130,18 +145,98 @@ PLAN = [
 ]  # fmt: skip
 
 
+def tabletop_entry(entry: list[str]) -> list[str] | None:
+    """A plan entry with its ``--tasks`` less the drawer; None when the drawer was all it ran."""
+    i = entry.index("--tasks") + 1
+    j = next((k for k in range(i, len(entry)) if entry[k].startswith("--")), len(entry))
+    tasks = [t for t in entry[i:j] if t != "drawer"]
+    return [*entry[:i], *tasks, *entry[j:]] if tasks else None
+
+
+def seeds_share_episodes(entry: list[str]) -> list[str]:
+    """At the default, a 3-seed entry's 10,000 evaluation episodes are the cell's, 3,334 per seed (10,002
+    in all): the paper's 10,000 per scenario at a third of the machine time of 10,000 per seed."""
+    i = entry.index("--episodes") + 1
+    if "--seeds" not in entry or entry[i] != "10000":
+        return entry
+    j = entry.index("--seeds") + 1
+    k = next((n for n in range(j, len(entry)) if entry[n].startswith("--")), len(entry))
+    return [*entry[:i], str(math.ceil(10_000 / (k - j))), *entry[i + 1 :]]
+
+
+def run_plan(default_tree: Path, whole_image_tree: Path, sweep_args: str = "") -> list[list[str]]:
+    """The sweep calls of ``--run``, in order: the plan's tabletop jobs at the default start margin into
+    ``default_tree``, then the whole plan, its tabletop jobs on the whole image and the drawer's, into
+    ``whole_image_tree``; ``sweep_args`` last in each."""
+    extra = shlex.split(sweep_args)
+    default = [[*seeds_share_episodes(e), "--start-margin", str(MARGIN), "--results", str(default_tree), *extra]
+               for e in map(tabletop_entry, PLAN) if e is not None]  # fmt: skip
+    # the drawer has no start margin (the sweep ignores the flag there): its jobs share the whole plan's call
+    whole = [[*e, "--start-margin", "0", "--results", str(whole_image_tree), *extra] for e in PLAN]
+    return default + whole
+
+
 # ---------------------------------------------------------------------------------------------------
-# Reading the results tree
+# Reading the results trees
 
 
-def load_evals(results: Path) -> list[dict]:
-    """Every evaluation JSON of the tree, with ``policy`` (its directory: s<seed>, shipped, random)."""
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One start variant of the tabletop tasks and the results tree its runs went into."""
+
+    name: str  # as the tables' titles say it
+    margin: int
+    tree: Path
+
+    @property
+    def heading(self) -> str:
+        return f"{self.name} (`{shown_path(self.tree)}`)"
+
+
+class MarginMismatch(cli.UserError, ValueError):
+    """A tabletop evaluation or curve in a results tree at another start margin than the tree's."""
+
+
+def check_margin(data: dict, path: Path, margin: int | None) -> None:
+    """Raise :class:`MarginMismatch` unless ``data`` (an evaluation or a curve) was made at ``margin``, the
+    margin of the tree it is in; None, and the drawer (no margin), check nothing."""
+    recorded = sweep.recorded_margin(data, data.get("task", ""))
+    if margin is not None and recorded is not None and recorded != margin:
+        raise MarginMismatch(
+            f"{path}: made at start margin {recorded}, in a tree of start margin {margin} (expected "
+            f"{margin}): move it into the tree of its margin"
+        )
+
+
+def load_evals(results: Path, margin: int | None = None) -> list[dict]:
+    """Every evaluation JSON of the tree, with ``policy`` (its directory: s<seed>, shipped, random); with
+    ``margin``, a tabletop evaluation at another start margin raises :class:`MarginMismatch`."""
     out = []
     for p in sorted(Path(results).glob("eval/*/*/*/*.json")):
         data = sweep.load_json(p)
         if data is not None and "mean_reward" in data:
+            check_margin(data, p, margin)
             out.append({**data, "policy": p.parent.name})
     return out
+
+
+def tabletop(rows: list[dict]) -> list[dict]:
+    """The evaluations or curves of the tabletop tasks (every task but the drawer)."""
+    return [r for r in rows if r["task"] != "drawer"]
+
+
+def drawer_rows(default_rows: list[dict], whole_rows: list[dict]) -> list[dict]:
+    """The drawer's evaluations or curves: an agent's from the default tree where it has any there, else
+    from the whole-image tree, where the plan runs the drawer (it has no start margin)."""
+    here = [r for r in default_rows if r["task"] == "drawer"]
+    agents = {r["agent"] for r in here}
+    return here + [r for r in whole_rows if r["task"] == "drawer" and r["agent"] not in agents]
+
+
+def default_evals(evals: list[dict], whole_evals: list[dict]) -> list[dict]:
+    """The evaluations behind the default's tables, orderings and Fig. 3: the default tree's tabletop ones
+    and the drawer's (:func:`drawer_rows`)."""
+    return [*tabletop(evals), *drawer_rows(evals, whole_evals)]
 
 
 def cell(evals, agent, task, scene="uncluttered", tn=0.0, on=0.0, key="mean_reward"):
@@ -219,19 +314,22 @@ def reward_table(evals, task: str, title: str, labels=AGENT_LABELS) -> str:
     return text + md_table(header, rows)
 
 
-def table1(evals) -> str:
-    title = f"Table I: active localisation, {WHOLE}"
-    return reward_table(evals, "localization", title, LOCALIZATION_LABELS) + (
+def table1(evals, variant: Variant, diffs: dict | None = None) -> str:
+    """Table I of ``variant``; with ``diffs`` (:func:`success_differences`), its localisation rows after it."""
+    title = f"Table I: active localisation, {variant.heading}"
+    text = reward_table(evals, "localization", title, LOCALIZATION_LABELS) + (
         "\nScripted is a reference, not one of the paper's agents: it reads its true start pixel and the "
         "scene, and plays a plan that sweeps the fingertips across the objects, east-west then north-south "
         "(`agents/scripted.py`). Success is still the belief filter's, so the row is how well the filter "
         "localises once the hand touches on purpose; an agent must first find the objects without knowing "
         "where it is.\n"
     )
+    return text if diffs is None else text + "\n" + difference_section(diffs, ("localization",))
 
 
-def table2(evals) -> str:
-    text = reward_table(evals, "navigation", f"Table II: navigation, {WHOLE}", NAVIGATION_LABELS)
+def table2(evals, variant: Variant, diffs: dict | None = None) -> str:
+    """Table II of ``variant`` and its episode lengths; with ``diffs``, its navigation rows after them."""
+    text = reward_table(evals, "navigation", f"Table II: navigation, {variant.heading}", NAVIGATION_LABELS)
     text += (
         "\nGreedy-Belief is a reference, not one of the paper's agents: at each step it takes the belief's "
         "argmax as the hand's position and moves straight towards the goal (`agents/greedy_belief.py`).\n"
@@ -244,10 +342,11 @@ def table2(evals) -> str:
             paper = f"{PAPER_LENGTH[s]:.2f}" if agent == "ppo-belief" else "— (not tabulated)"
             row += [paper, fmt_ours(cell(evals, agent, "navigation", s, key="mean_length"))]
         rows.append(row)
-    return text + "\n## Mean episode length (actions)\n\n" + md_table(header, rows)
+    text += "\n## Mean episode length (actions)\n\n" + md_table(header, rows)
+    return text if diffs is None else text + "\n" + difference_section(diffs, ("navigation",))
 
 
-def table3(evals) -> str:
+def table3(evals, variant: Variant) -> str:
     header = [
         "noise",
         "localisation (paper)",
@@ -266,14 +365,15 @@ def table3(evals) -> str:
                 row += [fmt(paper) if paper else NOT_LEGIBLE, fmt_ours(ours)]
             rows.append(row)
     return (
-        f"# Table III: PPO-Belief under noise, {WHOLE}\n\n"
+        f"# Table III: PPO-Belief under noise, {variant.heading}\n\n"
         "Mean episodic reward x 100 ± standard error on uncluttered scenes. The policy and the filter were "
         "trained without noise and only evaluated under it: the table measures robustness to noise the "
         "agent never saw.\n\n" + md_table(header, rows)
     )
 
 
-def table_drawer(evals) -> str:
+def table_drawer(evals, trees: Sequence[Path] = ()) -> str:
+    """The drawer's opening rates; ``trees``: the default tree and the whole-image tree it was read from."""
     rows, kinds = [], set()
     for agent, label in DRAWER_LABELS.items():
         c = cell(evals, agent, "drawer", key="success_rate")
@@ -282,7 +382,8 @@ def table_drawer(evals) -> str:
             if e["agent"] == agent and e["task"] == "drawer":
                 kinds |= set(e.get("success_by_handle", {}))
     text = (
-        "# Drawer opening\n\nOpening rate ± binomial standard error (the paper gives no drawer table). The "
+        f"# Drawer opening{drawer_source(trees)}\n\n"
+        "Opening rate ± binomial standard error (the paper gives no drawer table). The "
         "scripted reference reads the true displacement and moves straight to the handle: the rate an "
         "agent that localised the handle perfectly could reach.\n\n"
     )
@@ -305,6 +406,16 @@ def table_drawer(evals) -> str:
     return text + "\n## Per handle type\n\n" + md_table(header, hrows)
 
 
+def drawer_source(trees: Sequence[Path]) -> str:
+    """Where the drawer table's rows come from, for its title (:func:`drawer_rows`)."""
+    if not trees:
+        return ""
+    shown = [f"`{shown_path(t)}`" for t in trees]
+    if len(shown) == 1:
+        return f", no start margin ({shown[0]})"
+    return f", no start margin ({shown[-1]}; {shown[0]} for an agent evaluated there)"
+
+
 def load_boundary_evals(experiments: Path) -> dict[int, dict[str, dict]]:
     """``{seed: {scene: evaluation}}`` of the belief-boundary experiment's "exit" seeds."""
     out: dict[int, dict[str, dict]] = {}
@@ -316,7 +427,7 @@ def load_boundary_evals(experiments: Path) -> dict[int, dict[str, dict]]:
     return out
 
 
-def table_boundary(evals, exit_evals: dict[int, dict[str, dict]]) -> str:
+def table_boundary(evals, exit_evals: dict[int, dict[str, dict]], variant: Variant) -> str:
     """Per seed, PPO-Belief localisation's mean reward under "stay" and "exit" and their difference (its
     standard error from the two cells' episodes); then the means over the seeds that have both."""
     header = ["seed", *(f"{s} {rule}" for s in SCENES for rule in ('"stay"', '"exit"', "exit − stay"))]
@@ -341,7 +452,8 @@ def table_boundary(evals, exit_evals: dict[int, dict[str, dict]]) -> str:
         d = diffs[scene]
         mean_row += ["", "", f"{np.mean(d):+.2f} over {plural(len(d), 'seed')}" if d else "—"]
     text = (
-        '# The belief\'s boundary rule: PPO-Belief localisation trained under "stay" and under "exit"\n\n'
+        '# The belief\'s boundary rule: PPO-Belief localisation trained under "stay" and under "exit", '
+        f"{variant.heading}\n\n"
         "Mean episodic reward x 100 ± standard error per training seed (the tables' budget and evaluation "
         'episodes); "stay" is the shipped rule (the sweep\'s evaluations), "exit" the experiment of '
         "REPRODUCTION.md. A difference's standard error is the two cells' episodes' only: it does not "
@@ -390,49 +502,111 @@ def belief_gap(evals, other: str, task: str, scene: str = "uncluttered") -> tupl
 
 
 # ---------------------------------------------------------------------------------------------------
-# RESULTS.md: the tables beside the paper's, both start variants, and the findings they support
-
-MARGIN_LABELS = {
-    "ppo-belief": f"PPO-Belief, trained with start margin {MARGIN}",
-    "ppo-gru": f"PPO-GRU, trained with start margin {MARGIN}",
-    "shipped-ppo-belief": f"PPO-Belief, shipped (trained on the {WHOLE})",
-    "random-belief": "Random-Belief",
-    "scripted": "Scripted (knows its position, touches on purpose)",
-}
+# PPO-Belief's success against the other learned agents', over training seeds
 
 
-def load_margin_evals(root: Path) -> dict[str, list[dict]]:
-    """``{row: [evaluation, ...]}`` of the start-margin experiment under ``root``: its trained agents'
-    evaluations (``<agent>/s<seed>/eval_<scene>.json``, row ``<agent>``) and its baselines
-    (``baselines/<row>-localization-<scene>.json``, e.g. row ``shipped-ppo-belief``)."""
-    out: dict[str, list[dict]] = {}
-    trained = [(p.parts[-3], p) for p in sorted(Path(root).glob("*/s*/eval_*.json"))]
-    baselines = [(p.name.split("-localization-")[0], p) for p in sorted(Path(root).glob("baselines/*.json"))]
-    for row, p in trained + baselines:
-        data = sweep.load_json(p)
-        if data is not None and "mean_reward" in data:
-            out.setdefault(row, []).append(data)
+def import_rliable():
+    """rliable's ``library`` and ``metrics``, or an error that says how to install it."""
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as err:
+        raise RuntimeError('the CIs over seeds need rliable: pip install -e ".[figures]"') from err
+    return rly, metrics
+
+
+@contextlib.contextmanager
+def numpy_global_seed(seed: int) -> Iterator[None]:
+    """NumPy's global generator seeded with ``seed`` inside the block, and as it was after it."""
+    # rliable's bootstraps (1.2.0) draw their resamples with np.random.choice, whatever random_state they
+    # are given: without this a CI would change from one process to the next
+    state = np.random.get_state()  # noqa: NPY002  (the global generator is the point)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        yield
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+
+
+def interval_estimate(scores, func, reps: int = BOOTSTRAP_REPS) -> tuple[float, float, float]:
+    """``(point, lo, hi)`` of ``func`` on ``scores`` (one matrix, or a list of matrices resampled
+    independently), with rliable's 95 % stratified-bootstrap CI over runs, the same for every call."""
+    rly, _ = import_rliable()
+    with warnings.catch_warnings(), numpy_global_seed(0):
+        warnings.simplefilter("ignore", FutureWarning)  # arch warns about the RandomState rliable hands it
+        point, interval = rly.get_interval_estimates(
+            {"x": scores}, func, reps=reps, random_state=np.random.RandomState(0)
+        )
+    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+
+
+def seed_success(evals, agent: str, task: str, scene: str) -> dict[int, float]:
+    """``{seed: success rate}`` of each training seed's noise-free evaluation of ``task`` on ``scene``."""
+    return {
+        int(e["policy"][1:]): float(e["success_rate"]) for e in evals
+        if (e["agent"], e["task"], e["scene"]) == (agent, task, scene) and e["policy"][1:].isdigit()
+        and e["transition_noise"] == 0 and e["observation_noise"] == 0
+    }  # fmt: skip
+
+
+def difference_ci(belief: Sequence[float], other: Sequence[float]) -> tuple[float, float, float]:
+    """``(mean(belief) - mean(other), lo, hi)`` over the seeds' scores, the 95 % CI from a stratified
+    bootstrap that resamples each agent's seeds independently (rliable)."""
+    scores = [np.asarray(belief, float)[:, None], np.asarray(other, float)[:, None]]
+    return interval_estimate(scores, lambda b, o: np.array([b.mean() - o.mean()]))
+
+
+def success_differences(evals, tasks=("localization", "navigation")) -> dict:
+    """``{(task, scene, other): (k, m, ci)}``: PPO-Belief's ``k`` and ``other``'s ``m`` seeds and
+    :func:`difference_ci` of their success, or ``ci`` None unless both have >= 2 seeds."""
+    out = {}
+    for task in tasks:
+        for scene in SCENES:
+            belief = seed_success(evals, "ppo-belief", task, scene)
+            for other in DIFF_OTHERS:
+                theirs = seed_success(evals, other, task, scene)
+                ci = None
+                if len(belief) >= 2 and len(theirs) >= 2:
+                    ci = difference_ci(
+                        [belief[s] for s in sorted(belief)], [theirs[s] for s in sorted(theirs)]
+                    )
+                out[(task, scene, other)] = (len(belief), len(theirs), ci)
     return out
 
 
-def margin_cell(margin_evals: dict[str, list[dict]], row: str, scene: str):
-    return combine([e for e in margin_evals.get(row, []) if e["scene"] == scene])
+def difference_verdict(lo: float, hi: float) -> str:
+    if lo > 0:
+        return "Belief ahead"
+    if hi < 0:
+        return "Belief behind"
+    return "tie: the CI includes 0"
 
 
-def table_margin(margin_evals: dict[str, list[dict]]) -> str:
-    header = ["agent"] + [f"{s} {who}" for s in SCENES for who in ("(paper)", "(ours)")]
-    rows = []
-    for row, label in MARGIN_LABELS.items():
-        paper = PAPER_REWARD.get(("localization", row), {})
-        cells = [label]
-        for s in SCENES:
-            cells += [fmt(paper.get(s)) if paper else "—", fmt_ours(margin_cell(margin_evals, row, s))]
-        rows.append(cells)
+def fmt_difference(k: int, m: int, ci: tuple[float, float, float] | None) -> str:
+    if ci is None:
+        return f"needs >= 2 seeds per agent (have {k} and {m})"
+    d, lo, hi = ci
+    return f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}] ({k} vs {m} seeds): {difference_verdict(lo, hi)}"
+
+
+def difference_section(diffs: dict, tasks: Sequence[str]) -> str:
+    """The Markdown section of :func:`success_differences`' rows for ``tasks``."""
+    header = ["task, scene", *(f"PPO-Belief − {AGENT_LABELS[o]}" for o in DIFF_OTHERS)]
+    rows = [[f"{t}, {s}", *(fmt_difference(*diffs[(t, s, o)]) for o in DIFF_OTHERS)]
+            for t in tasks for s in SCENES if (t, s, DIFF_OTHERS[0]) in diffs]  # fmt: skip
     return (
-        f"Mean episodic reward x 100 ± standard error, localisation, starts and the initial belief uniform over "
-        f"the pixels at least {MARGIN} px from every image edge; trained on uncluttered scenes only. The "
-        "paper's column is its own task's.\n\n" + md_table(header, rows)
+        f"## PPO-Belief − {' and − '.join(AGENT_LABELS[o] for o in DIFF_OTHERS)}: success over training "
+        "seeds\n\n"
+        "The difference of the agents' mean success rates over their training seeds, each seed's rate from "
+        "its evaluation on the scene (all at the same evaluation seed); in brackets its 95 % CI from a "
+        "stratified bootstrap over seeds that resamples each agent's seeds independently (rliable, "
+        f'{BOOTSTRAP_REPS} resamples, fixed seed). "Ahead" or "behind": the CI excludes 0.\n\n'
+        + md_table(header, rows)
     )
+
+
+# ---------------------------------------------------------------------------------------------------
+# RESULTS.md: the tables beside the paper's, both start variants, and the findings they support
 
 
 def load_blind(root: Path) -> dict[tuple[str, int, str], dict]:
@@ -524,14 +698,15 @@ def table_filters(filters: dict[str, dict]) -> str:
     )
 
 
-def demote(text: str) -> str:
-    """A generated table's Markdown with its headings one level down, to sit inside RESULTS.md."""
-    return "\n".join("#" + ln if ln.startswith("#") else ln for ln in text.splitlines()) + "\n"
+def demote(text: str, levels: int = 1) -> str:
+    """A generated table's Markdown with its headings ``levels`` down, to sit inside RESULTS.md."""
+    return "\n".join("#" * levels + ln if ln.startswith("#") else ln for ln in text.splitlines()) + "\n"
 
 
-def findings(evals, margin_evals, blind, contact) -> list[str]:
-    """The few findings that matter, each number read from the data; a finding whose data is missing is
-    left out."""
+def findings(evals, whole_evals, blind, contact) -> list[str]:
+    """The few findings that matter, each number read from the data (``evals``: the default's,
+    :func:`default_evals`; ``whole_evals``: the whole image's); a finding whose data is missing is left
+    out."""
     out = []
     loc = {m: [blind.get(("localization", m, s)) for s in SCENES] for m in (0, MARGIN)}
     if all(loc[0]) and all(loc[MARGIN]):
@@ -543,19 +718,19 @@ def findings(evals, margin_evals, blind, contact) -> list[str]:
             + f" % with starts {MARGIN} px inside the image. Episodes that never touch rarely succeed, so on "
             "the whole image no agent can reach the paper's 95 % localisation, whatever its training."
         )
-    belief = [margin_cell(margin_evals, "ppo-belief", s) for s in SCENES]
+    belief = [cell(evals, "ppo-belief", "localization", s) for s in SCENES]
     if all(belief):
         paper = PAPER_REWARD[("localization", "ppo-belief")]
         text = (
             f"- **Starting on the table, PPO-Belief comes close to the paper.** With start margin {MARGIN}, "
             "PPO-Belief trained there scores "
             + " / ".join(f"{c[0]:.2f}" for c in belief)
-            + " (paper: "
+            + " (Table I; paper: "
             + " / ".join(f"{paper[s][0]:.2f}" for s in SCENES)
             + ")"
         )
-        gru, rnd = margin_cell(margin_evals, "ppo-gru", "uncluttered"), margin_cell(margin_evals, "random-belief",
-                                                                                    "uncluttered")  # fmt: skip
+        gru = cell(evals, "ppo-gru", "localization", "uncluttered")
+        rnd = cell(evals, "random-belief", "localization", "uncluttered")
         if gru is not None:
             d, se = belief[0][0] - gru[0], math.hypot(belief[0][1], gru[1])
             text += f"; PPO-Belief − PPO-GRU = {d:+.2f} ± {se:.2f} on uncluttered scenes"
@@ -563,23 +738,23 @@ def findings(evals, margin_evals, blind, contact) -> list[str]:
             d, se = belief[0][0] - rnd[0], math.hypot(belief[0][1], rnd[1])
             text += f", PPO-Belief − Random-Belief = {d:+.2f} ± {se:.2f}"
         out.append(text + ".")
-    whole = [cell(evals, "ppo-belief", "localization", s) for s in SCENES]
+    whole = [cell(whole_evals, "ppo-belief", "localization", s) for s in SCENES]
     if all(whole) and "ppo-belief" in contact:
         c = contact["ppo-belief"]["contact"]
         out.append(
             "- **On the whole image our agents stay far below the paper.** PPO-Belief localises in "
             + " / ".join(f"{w[0]:.2f}" for w in whole)
-            + f" (Table I); the shipped policy touches anything in {100 * c['share_touched']:.1f} % of "
+            + f" (Table I, {WHOLE}); the shipped policy touches anything in {100 * c['share_touched']:.1f} % of "
             f"uncluttered episodes, localises {100 * c['ends_if_touched']['success']:.1f} % of those and "
             f"{100 * c['ends_if_untouched']['success']:.1f} % of the others."
         )
-    scripted = [cell(evals, "scripted", "localization", s) for s in SCENES]
+    scripted = [cell(whole_evals, "scripted", "localization", s) for s in SCENES]
     if all(scripted):
         out.append(
             "- **The filter is not the limit.** The scripted reference that knows its start and sweeps the "
             "fingertips across the objects gets the filter's argmax within 1 px in "
             + " / ".join(f"{c[0]:.2f}" for c in scripted)
-            + " % of episodes."
+            + f" % of episodes (Table I, {WHOLE})."
         )
     drawer = {a: cell(evals, a, "drawer", key="success_rate") for a in ("ppo-belief", "scripted")}
     if all(drawer.values()):
@@ -591,10 +766,18 @@ def findings(evals, margin_evals, blind, contact) -> list[str]:
     return out
 
 
-def results_md_text(evals, tables: dict[str, str], root: Path, experiments: Path, figures_link: str) -> str:
-    """RESULTS.md's text, from the same data as ``paper_figures/*.md`` and the JSONs under ``root``
-    (``blind_search/``, ``contact/``, ``filters/``) and ``experiments`` (``start-margin-<MARGIN>/``)."""
-    margin_evals = load_margin_evals(Path(experiments) / f"start-margin-{MARGIN}")
+DEFAULT_TABLES = ("table1.md", "table2.md", "table3.md", "table_drawer.md")
+WHOLE_TABLES = ("table1_whole_image.md", "table2_whole_image.md", "table3_whole_image.md",
+                "table_boundary.md")  # fmt: skip
+
+
+def results_md_text(evals, whole_evals, tables: dict[str, str], root: Path, figures_link: str,
+                    trees: tuple[Path, Path] | None = None) -> str:  # fmt: skip
+    """RESULTS.md's text, from the same data as ``paper_figures/*.md`` (``evals``, ``whole_evals``: as
+    :func:`findings` takes them) and the JSONs under ``root`` (``blind_search/``, ``contact/``,
+    ``filters/``); ``trees``: the default's and the whole image's results trees, as the text names them
+    (default: ``root/sweep-margin16``, ``root/sweep``)."""
+    default_tree, whole_tree = trees or (Path(root) / f"sweep-margin{MARGIN}", Path(root) / "sweep")
     blind = load_blind(Path(root) / "blind_search")
     contact = load_contact(Path(root) / "contact")
     filters = load_filters(Path(root) / "filters")
@@ -606,28 +789,36 @@ def results_md_text(evals, tables: dict[str, str], root: Path, experiments: Path
         "(`results/README.md` indexes them); do not edit by hand. Every agent was trained on uncluttered "
         "scenes only, on 2 CPU cores, at the budgets of REPRODUCTION.md. The tabletop tasks start the hand "
         f"uniformly over the pixels at least {MARGIN} px from every image edge by default (`start_margin="
-        f"{MARGIN}`); `start_margin=0`, the {WHOLE}, is the variant of Tables I-III, where most of the "
-        "runs so far were made.",
+        f"{MARGIN}`): Tables I-III are that default, from `{shown_path(default_tree)}`. `start_margin=0`, the "
+        f"{WHOLE}, is the variant where the earlier runs were made: its tables, from "
+        f"`{shown_path(whole_tree)}` (with the drawer's, which has no start margin), follow in a section of "
+        "their own.",
         "",
         "## Findings",
         "",
-        *(findings(evals, margin_evals, blind, contact) or ["No results yet."]),
+        *(findings(evals, whole_evals, blind, contact) or ["No results yet."]),
         "",
-        f"## Start on the table: localisation with start margin {MARGIN} (the default)",
-        "",
-        table_margin(margin_evals) if margin_evals else "Not run.\n",
+    ]
+    for name in DEFAULT_TABLES:
+        parts += [demote(tables[name]), f"(`{link}{name}`)", ""]
+    parts += [
         "## The blind-search bound, both variants",
         "",
         table_blind(blind) if blind else "Not run.\n",
         f"## Where localisation episodes are lost, {WHOLE}",
         "",
         table_contact(contact) if contact else "Not run.\n",
+        f"## The {WHOLE} (start margin 0)",
+        "",
+        f"Tables I-III with the hand starting anywhere on the image, and the belief's boundary rule, from "
+        f"`{shown_path(whole_tree)}`.",
+        "",
     ]
-    for name in ("table1.md", "table2.md", "table3.md", "table_drawer.md", "table_boundary.md"):
-        parts += [demote(tables[name]), f"(`{link}{name}`)", ""]
+    for name in WHOLE_TABLES:
+        parts += [demote(tables[name], 2), f"(`{link}{name}`)", ""]
     parts += ["## The filters on random walks", "", table_filters(filters) if filters else "Not run.\n"]
-    parts += [f"The paper's orderings checked at 2 standard errors, the IQM over seeds and the figures: "
-              f"`{link}SUMMARY.md`.", ""]  # fmt: skip
+    parts += [f"The paper's orderings checked at 2 standard errors, the IQM and the differences over seeds "
+              f"and the figures: `{link}SUMMARY.md`.", ""]  # fmt: skip
     return "\n".join(parts)
 
 
@@ -635,8 +826,23 @@ def results_md_text(evals, tables: dict[str, str], root: Path, experiments: Path
 # Fig. 3: training curves
 
 
-def load_curves(results: Path, extra_runs=()) -> list[dict]:
-    curves = [c for p in sorted(Path(results).glob("train/*/*/s*/curve.json")) if (c := sweep.load_json(p))]
+def tree_curves(results: Path, margin: int | None = None) -> list[dict]:
+    """The training curves of a tree; with ``margin``, a tabletop curve at another start margin raises
+    :class:`MarginMismatch`."""
+    curves = []
+    for p in sorted(Path(results).glob("train/*/*/s*/curve.json")):
+        if c := sweep.load_json(p):
+            check_margin(c, p, margin)
+            curves.append(c)
+    return curves
+
+
+def load_curves(results: Path, extra_runs=(), margin: int | None = None, whole_image: Path | None = None):
+    """Fig. 3's curves: ``results``' (at ``margin``); with ``whole_image``, the drawer's as
+    :func:`drawer_rows` picks them; then ``extra_runs``', which replace a tree's run of the same seed."""
+    curves = tree_curves(results, margin)
+    if whole_image is not None:
+        curves = [*tabletop(curves), *drawer_rows(curves, tree_curves(whole_image, 0))]
     for run in extra_runs:  # a training run outside the tree: agent, task and seed from its policy config
         path = Path(run) / "policy" / "config.json"
         config = sweep.load_json(path)
@@ -685,12 +891,7 @@ def iqm_estimates(evals) -> dict:
     The evaluations rather than the curves' last points: thousands of episodes per seed at one shared
     evaluation seed, where the curves end on a few hundred at a seed of each run's own, so the spread
     across seeds is the training's and not the last evaluation's sampling noise."""
-    try:
-        from rliable import library as rly
-        from rliable import metrics
-    except ImportError as err:
-        raise RuntimeError('Fig. 3\'s IQM needs rliable: pip install -e ".[figures]"') from err
-
+    _, metrics = import_rliable()
     scores = {}
     for agent, tasks in final_success(evals).items():
         for task, by_seed in tasks.items():
@@ -699,16 +900,8 @@ def iqm_estimates(evals) -> dict:
         common = set.intersection(*(set(v) for v in tasks.values()))
         if len(tasks) >= 2 and len(common) >= 2:
             scores[(agent, "all")] = np.array([[tasks[t][s] for t in sorted(tasks)] for s in sorted(common)])
-    out = {}
-    for key, matrix in scores.items():
-        with warnings.catch_warnings():  # arch warns about the RandomState that rliable hands it
-            warnings.simplefilter("ignore", FutureWarning)
-            point, interval = rly.get_interval_estimates(
-                {"x": matrix}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000,
-                random_state=np.random.RandomState(0),
-            )  # fmt: skip
-        out[key] = (float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0]), len(matrix))
-    return out
+    return {key: (*interval_estimate(matrix, lambda x: np.array([metrics.aggregate_iqm(x)])), len(matrix))
+            for key, matrix in scores.items()}  # fmt: skip
 
 
 def fig3(curves, path: Path, iqm: dict, random_success: dict | None = None) -> None:
@@ -860,14 +1053,21 @@ def shown_path(path: Path) -> str:  # relative to the repository, so a fresh clo
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
-def build_tables(evals, experiments: Path) -> dict[str, str]:
-    """``{file name: text}`` of the tables of ``paper_figures/``."""
+def build_tables(evals, whole_evals, experiments: Path, default: Variant, whole: Variant,
+                 diffs: dict | None = None) -> dict[str, str]:  # fmt: skip
+    """``{file name: text}`` of the tables of ``paper_figures/``: ``evals`` (:func:`default_evals`) make
+    the default's and the drawer's, ``whole_evals`` the whole image's; ``diffs``: the default's
+    :func:`success_differences` (computed when not given)."""
+    diffs = success_differences(evals) if diffs is None else diffs
     return {
-        "table1.md": table1(evals),
-        "table2.md": table2(evals),
-        "table3.md": table3(evals),
-        "table_drawer.md": table_drawer(evals),
-        "table_boundary.md": table_boundary(evals, load_boundary_evals(experiments)),
+        "table1.md": table1(evals, default, diffs),
+        "table2.md": table2(evals, default, diffs),
+        "table3.md": table3(evals, default),
+        "table_drawer.md": table_drawer(evals, (default.tree, whole.tree)),
+        "table1_whole_image.md": table1(whole_evals, whole),
+        "table2_whole_image.md": table2(whole_evals, whole),
+        "table3_whole_image.md": table3(whole_evals, whole),
+        "table_boundary.md": table_boundary(whole_evals, load_boundary_evals(experiments), whole),
     }
 
 
@@ -878,30 +1078,43 @@ def make_all(
     fig4_given: dict | None = None,
     experiments: Path | None = None,
     results_md: Path | None = None,
+    whole_image_results: Path | None = None,
 ) -> dict:
     """Write every table, figure and SUMMARY.md into ``out``, and RESULTS.md to ``results_md`` (default
-    ``out/RESULTS.md``). ``results`` is the sweep's tree; its parent holds ``experiments/`` (unless given),
-    ``blind_search/``, ``contact/`` and ``filters/``."""
+    ``out/RESULTS.md``). ``results`` is the sweep's tree of the tabletop default (start margin 16);
+    ``whole_image_results`` (default: ``sweep/`` beside it) the tree of the whole image (start margin 0)
+    and the drawer. The parent of ``results`` holds ``experiments/`` (unless given), ``blind_search/``,
+    ``contact/`` and ``filters/``."""
     from analysis.evaluate import load_policy
 
-    out.mkdir(parents=True, exist_ok=True)
     root = Path(results).parent
+    whole_tree = Path(whole_image_results) if whole_image_results is not None else root / "sweep"
+    if whole_tree.resolve() == Path(results).resolve():
+        raise ValueError(
+            f"{results}: one tree for both start variants; the default (start margin {MARGIN}) and the "
+            f"{WHOLE} (start margin 0) each need their own (results, whole_image_results)"
+        )
+    out.mkdir(parents=True, exist_ok=True)
     experiments = experiments if experiments is not None else root / "experiments"
     results_md = Path(results_md) if results_md is not None else out / "RESULTS.md"
-    evals = load_evals(results)
-    tables = build_tables(evals, experiments)
+    default, whole = Variant(DEFAULT, MARGIN, Path(results)), Variant(WHOLE, 0, whole_tree)
+    tree_evals, whole_evals = load_evals(default.tree, MARGIN), load_evals(whole.tree, 0)
+    evals = default_evals(tree_evals, whole_evals)
+    diffs = success_differences(evals)
+    tables = build_tables(evals, whole_evals, experiments, default, whole, diffs)
     for name, text in tables.items():
         write_text_atomic(out / name, text)
     link = Path(os.path.relpath(out.absolute(), results_md.absolute().parent)).as_posix()
-    write_text_atomic(results_md, results_md_text(evals, tables, root, experiments, link))
-    curves = load_curves(results, extra_runs)
+    write_text_atomic(results_md, results_md_text(evals, whole_evals, tables, root, link,
+                                                  (default.tree, whole.tree)))  # fmt: skip
+    curves = load_curves(default.tree, extra_runs, MARGIN, whole.tree)
     iqm = iqm_estimates(evals)
     random_success = {
         task: (c[0], c[2]) for task in sweep.TASK_IDS
         if (c := cell(evals, "random-belief", task, key="success_rate")) is not None
     }  # fmt: skip
     fig3(curves, out / "fig3_training.png", iqm, random_success)
-    policies = fig4_policies(results, fig4_given or {})
+    policies = fig4_policies(default.tree, fig4_given or {})
     notes = []
     if policies:
         eps = {}
@@ -925,40 +1138,48 @@ def make_all(
     summary = [
         "# Reproduction summary",
         "",
-        f"Generated by `python paper_figures/make_all.py` from `{shown_path(results)}`: {len(evals)} "
-        f"evaluation files, {len(curves)} training curves.",
+        f"Generated by `python paper_figures/make_all.py` from `{shown_path(default.tree)}` (the {DEFAULT}; "
+        f"{plural(len(tree_evals), 'evaluation file')}) and `{shown_path(whole.tree)}` (the {WHOLE} and "
+        f"the drawer; {plural(len(whole_evals), 'evaluation file')}); {plural(len(curves), 'training curve')}.",
         "",
-        "- [Table I: localisation](table1.md), [Table II: navigation](table2.md), "
-        "[Table III: noise](table3.md), [drawer](table_drawer.md), "
-        "[the belief's boundary rule](table_boundary.md)",
+        f"- The {DEFAULT}: [Table I: localisation](table1.md), [Table II: navigation](table2.md), "
+        "[Table III: noise](table3.md), [drawer](table_drawer.md)",
+        f"- The {WHOLE}: [Table I](table1_whole_image.md), [Table II](table2_whole_image.md), "
+        "[Table III](table3_whole_image.md), [the belief's boundary rule](table_boundary.md)",
         "- Fig. 3: `fig3_training.png`" + ("; Fig. 4: `fig4_belief_sequence.png`" if policies else ""),
         "",
-        "## The paper's orderings (PPO-Belief above the others), by 2 standard errors",
+        f"## The paper's orderings (PPO-Belief above the others), by 2 standard errors, {DEFAULT}",
         "",
         *(orderings(evals) or ["No cell has both agents evaluated yet."]),
         "",
-        "## Final success across training seeds (IQM, 95 % stratified-bootstrap CI, rliable)",
+        f"## Final success across training seeds (IQM, 95 % stratified-bootstrap CI, rliable), {DEFAULT}",
         "",
         "Each seed's success over its evaluation episodes on uncluttered scenes (the tables' evaluations).",
         "",
         *([f"- {AGENT_LABELS[a]}, {t}: {m:.3f} [{lo:.3f}, {hi:.3f}] over {n} seeds"
            for (a, t), (m, lo, hi, n) in sorted(iqm.items())] or ["No agent has >= 2 seeds yet."]),
         "",
+        difference_section(diffs, ("localization", "navigation")),
         *notes,
         "",
     ]  # fmt: skip
     write_text_atomic(out / "SUMMARY.md", "\n".join(summary))
-    return {"tables": tables, "evals": len(evals), "curves": len(curves), "iqm": iqm, "fig4": policies}
+    return {"tables": tables, "evals": len(tree_evals) + len(whole_evals), "curves": len(curves), "iqm": iqm,
+            "differences": diffs, "fig4": policies}  # fmt: skip
 
 
 @dataclasses.dataclass
 class Args:
-    results: Path = ROOT / "results" / "sweep"
-    """the sweep's results tree to read (and, with --run, to fill)"""
+    results: Path = ROOT / "results" / f"sweep-margin{MARGIN}"
+    """the sweep's results tree of the tabletop default (start margin 16) to read (and, with --run, to
+    fill): Tables I-III, Fig. 3 and 4"""
+    whole_image_results: Path = ROOT / "results" / "sweep"
+    """the sweep's results tree of the whole image (start margin 0) and of the drawer to read (and, with
+    --run, to fill)"""
     out: Path = HERE
     """where the tables, figures and SUMMARY.md are written"""
     run: bool = False
-    """first run the missing jobs of the plan through the sweep"""
+    """first run the missing jobs of the plan through the sweep, at both start margins"""
     sweep_args: str = ""
     """extra arguments for every sweep call (budgets, backend), one shell-quoted string"""
     extra_runs: tuple[Path, ...] = ()
@@ -972,15 +1193,14 @@ class Args:
 
 
 def make_all_command(a: Args) -> dict:
-    """Run the plan's missing jobs (with ``a.run``), then write every table and figure; returns
-    :func:`make_all`'s summary."""
+    """Run the plan's missing jobs (with ``a.run``, :func:`run_plan`), then write every table and figure;
+    returns :func:`make_all`'s summary."""
     if a.run:
-        for plan in PLAN:
-            # the committed Tables I-III are the whole-image variant: a missing job is run on it too
-            sweep.main([*plan, "--start-margin", "0", "--results", str(a.results), *shlex.split(a.sweep_args)])
+        for argv in run_plan(a.results, a.whole_image_results, a.sweep_args):
+            sweep.main(argv)
     res = make_all(Path(a.results).resolve(), Path(a.out), a.extra_runs,
                    {"localization": a.fig4_localization, "navigation": a.fig4_navigation},
-                   results_md=a.results_md)  # fmt: skip
+                   results_md=a.results_md, whole_image_results=Path(a.whole_image_results).resolve())  # fmt: skip
     print(f"make_all: {res['evals']} evaluations, {res['curves']} curves -> {a.out}")
     return res
 
