@@ -122,6 +122,9 @@ class Budget:
     start_margin: int = 16
     """tabletop tasks: start square this many pixels inside the image (the envs' default, 16; 0: the
     whole-image variant, on which the committed Tables I-III were run); the drawer has none"""
+    bootstrap_truncation: bool = True
+    """training: bootstrap the value where the horizon truncates an episode (the agents' flag of that name,
+    and its default); --no-bootstrap-truncation scores the horizon as the episode's end"""
 
 
 def train_dir(results: Path, agent: str, task: str, seed: int) -> Path:
@@ -215,7 +218,7 @@ def load_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps", "start_margin")  # what makes two runs comparable
+TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps", "start_margin", "bootstrap_truncation")  # what makes two runs comparable
 
 
 def recorded_margin(recorded: dict, task: str) -> int | None:
@@ -226,6 +229,14 @@ def recorded_margin(recorded: dict, task: str) -> int | None:
 
 class BudgetMismatch(UserError):
     """A finished or started training run in the results tree was trained on another budget."""
+
+
+def flag(name: str, value) -> str:
+    """A budget setting as its flag: ``--num-envs 8``, ``--no-bootstrap-truncation``."""
+    dashed = name.replace("_", "-")
+    if isinstance(value, bool):
+        return f"--{dashed}" if value else f"--no-{dashed}"
+    return f"--{dashed} {value}"
 
 
 def check_training_budget(recorded: dict, budget: Budget, where: Path) -> None:
@@ -240,7 +251,7 @@ def check_training_budget(recorded: dict, budget: Budget, where: Path) -> None:
     diff = {k: (recorded[k], getattr(budget, k)) for k in TRAINING_BUDGET
             if recorded.get(k) is not None and recorded[k] != getattr(budget, k)}  # fmt: skip
     if diff:
-        said = ", ".join(f"--{k.replace('_', '-')} {v[0]} (this sweep asks {v[1]})" for k, v in diff.items())
+        said = ", ".join(f"{flag(k, v[0])} (this sweep asks {flag(k, v[1])})" for k, v in diff.items())
         raise BudgetMismatch(
             f"{where} holds a run trained with {said}: give the sweep that budget, or another --results"
         )
@@ -337,6 +348,8 @@ def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
     config, _ = read_policy_files(Path(run_dir) / "policy")
     trained = {k: config["args"].get(k) for k in TRAINING_BUDGET}
     trained["start_margin"] = recorded_margin(config["args"], task)
+    # a policy from before the flag bootstrapped (agents.common.LEGACY_DEFAULTS)
+    trained["bootstrap_truncation"] = config["args"].get("bootstrap_truncation", True)
     curve = {"agent": agent, "task": task, "seed": seed, **trained, **read_curve(run_dir)}
     write_json_atomic(Path(run_dir) / "curve.json", curve)
     return curve
@@ -361,6 +374,7 @@ def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
             "--num-steps", str(budget.num_steps), "--eval-every", str(budget.eval_every),
             "--eval-episodes", str(budget.eval_episodes),
             "--final-eval-episodes", str(budget.final_eval_episodes),
+            "--bootstrap-truncation" if budget.bootstrap_truncation else "--no-bootstrap-truncation",
         ] + margin  # fmt: skip
     cmd = [
         py, "-m", "analysis.evaluate", "--agent", job.agent, "--task", job.task, "--scene", job.scene,
@@ -501,6 +515,8 @@ def check_args(a: Args) -> list[Job]:
         require(len(getattr(a, flag)) > 0, f"--{flag}: expected at least one value")
     for f in fields(Budget):
         v = getattr(a.budget, f.name)
+        if isinstance(v, bool):
+            continue
         low = 0 if f.name in ("eval_seed", "start_margin") else 1
         require(v >= low, f"--{f.name.replace('_', '-')}: expected an integer >= {low}, got {v}")
     require(a.workers >= 1, f"--workers: expected an integer >= 1, got {a.workers}")

@@ -172,7 +172,9 @@ def run_plan(default_tree: Path, whole_image_tree: Path, sweep_args: str = "") -
     default = [[*seeds_share_episodes(e), "--start-margin", str(MARGIN), "--results", str(default_tree), *extra]
                for e in map(tabletop_entry, PLAN) if e is not None]  # fmt: skip
     # the drawer has no start margin (the sweep ignores the flag there): its jobs share the whole plan's call
-    whole = [[*e, "--start-margin", "0", "--results", str(whole_image_tree), *extra] for e in PLAN]
+    # the whole image's runs (and the drawer's) were all trained with the horizon bootstrapped
+    whole = [[*e, "--start-margin", "0", "--bootstrap-truncation", "--results", str(whole_image_tree), *extra]
+             for e in PLAN]  # fmt: skip
     return default + whole
 
 

@@ -380,7 +380,8 @@ def test_run_plans_the_tabletop_default_and_the_whole_image_into_their_own_trees
         assert argv[i : i + 4] == ["--start-margin", str(mk.MARGIN), "--results", str(results)]
         assert "drawer" not in argv and argv[-3:] == ["--episodes", "7", "--dry-run"]  # the override last
     for plan, argv in zip(mk.PLAN, calls[len(default) :], strict=True):
-        assert argv == [*plan, "--start-margin", "0", "--results", str(whole), "--episodes", "7", "--dry-run"]
+        assert argv == [*plan, "--start-margin", "0", "--bootstrap-truncation", "--results", str(whole),
+                        "--episodes", "7", "--dry-run"]  # fmt: skip
     lines = []
     for argv in calls:  # the sweep lists each call's jobs, runs none
         sweep.main(argv)

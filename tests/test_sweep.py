@@ -97,7 +97,7 @@ def test_finished_jobs_count_only_for_the_budget_asked(tmp_path):
                    cwd=sweep.ROOT, capture_output=True)  # fmt: skip
     longer = dataclasses.replace(TINY, total_timesteps=2 * TINY.total_timesteps)
     # a started run resumes with its own budget, so resuming it under another one is refused, not done
-    with pytest.raises(sweep.BudgetMismatch, match=r"--total-timesteps 128 \(this sweep asks 256\)"):
+    with pytest.raises(sweep.BudgetMismatch, match=r"--total-timesteps 128 \(this sweep asks --total-timesteps 256\)"):
         sweep.run_job(train, results, longer)
     assert sweep.run_local([train, ev], results, TINY, progress=False) == {
         train.name: "done",
@@ -105,6 +105,16 @@ def test_finished_jobs_count_only_for_the_budget_asked(tmp_path):
     }
     curve = json.loads((sweep.train_dir(results, "ppo-belief", "localization", 1) / "curve.json").read_text())
     assert (curve["total_timesteps"], curve["num_envs"], curve["num_steps"]) == (128, 2, 16)
+    assert curve["bootstrap_truncation"] is TINY.bootstrap_truncation
+    # the horizon's scoring is part of the budget: a tree does not mix the two
+    other = dataclasses.replace(TINY, bootstrap_truncation=not TINY.bootstrap_truncation)
+    said = {True: "--bootstrap-truncation", False: "--no-bootstrap-truncation"}
+    with pytest.raises(sweep.BudgetMismatch, match=rf"{said[TINY.bootstrap_truncation]} \(this sweep asks "
+                                                   rf"{said[other.bootstrap_truncation]}\)"):  # fmt: skip
+        sweep.to_run([train, ev], results, other)
+    assert said[other.bootstrap_truncation] in sweep.job_command(
+        sweep.build_jobs(["ppo-belief"], ["localization"], [2])[0], results, other
+    )
     # a finished run on another budget is neither skipped nor trained over
     with pytest.raises(sweep.BudgetMismatch, match="another --results"):
         sweep.to_run([train, ev], results, longer)
@@ -198,7 +208,7 @@ def test_the_start_margin_reaches_every_tabletop_job_and_a_tree_at_another_margi
     # a run recorded before the option existed trained on the whole image: margin 0
     old = {"task": "localization", "total_timesteps": 200_000, "num_envs": 8, "num_steps": 64}
     sweep.check_training_budget(old, budget, tmp_path)
-    with pytest.raises(sweep.BudgetMismatch, match=r"--start-margin 0 \(this sweep asks 16\)"):
+    with pytest.raises(sweep.BudgetMismatch, match=r"--start-margin 0 \(this sweep asks --start-margin 16\)"):
         sweep.check_training_budget(old, sweep.Budget(), tmp_path)
     sweep.check_training_budget({**old, "task": "drawer"}, sweep.Budget(), tmp_path)  # the drawer has none
     ev = next(j for j in jobs if j.kind == "eval" and j.task == "localization" and j.agent == "random-belief")
