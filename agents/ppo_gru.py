@@ -454,13 +454,14 @@ def train(args: Args) -> dict:
                     if not m.any():
                         continue
 
-                    def forward(net, group, envs=mb_envs):  # a group of whole sequences, on one shard's thread
+                    # one shard's part, on its thread: a group of whole sequences
+                    def forward(net, group, envs=mb_envs, h0=initial_hidden):
                         e = envs[group]
                         _, newlogprob, entropy, newvalue, _ = net.get_action_and_value(
                             obs_buf[:, e].reshape((-1, len(channels), 64, 64)),
                             tac_buf[:, e].reshape((-1, *tactile_shape)),
                             prev_buf[:, e].reshape(-1),
-                            initial_hidden[:, e],
+                            h0[:, e],
                             start_buf[:, e].reshape(-1),
                             buf.actions[:, e].reshape(-1),
                         )
@@ -470,9 +471,9 @@ def train(args: Args) -> dict:
                     old_logp, adv, ret, old_val = (
                         x[:, mb_envs].reshape(-1)[m] for x in (buf.logprobs, advantages, returns, buf.values)
                     )
+                    parts = sequence_parts(shards, buf.valid[:, mb_envs])
                     loss_terms = sharded_minibatch_step(args, shards, optimizer, clipfracs, forward, old_logp,
-                                                        adv, ret, old_val,
-                                                        parts=sequence_parts(shards, buf.valid[:, mb_envs]))  # fmt: skip
+                                                        adv, ret, old_val, parts=parts)  # fmt: skip
                 if args.target_kl is not None and loss_terms.approx_kl > args.target_kl:
                     break
             torch.set_num_threads(args.torch_threads)

@@ -218,7 +218,8 @@ def load_json(path: Path) -> dict | None:
     return data if isinstance(data, dict) else None
 
 
-TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps", "start_margin", "bootstrap_truncation")  # what makes two runs comparable
+# what makes two runs comparable
+TRAINING_BUDGET = ("total_timesteps", "num_envs", "num_steps", "start_margin", "bootstrap_truncation")
 
 
 def recorded_margin(recorded: dict, task: str) -> int | None:
