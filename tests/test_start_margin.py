@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import envs
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("env_id", ["TactileLocalization-v0", "TactileNavigation-v0"])
@@ -156,7 +161,11 @@ def test_evaluation_plays_each_agent_on_its_own_start_square(capsys):
         return ev.main((argv + tail).split())["start_margin"]
 
     assert margin("--agent random-belief") == 16
-    assert margin("--agent ppo-belief") == 0  # agents/pretrained/ppo-belief-localization: trained on the whole image
+    assert margin("--agent ppo-belief") == 16  # agents/pretrained/ppo-belief-localization: trained at the default
+    # the whole image's former shipped policy, whose config predates the option
+    old = "results/sweep/train/ppo-belief/localization/s1/policy"
+    assert "start_margin" not in json.loads((ROOT / old / "config.json").read_text())["args"]
+    assert margin(f"--agent ppo-belief --checkpoint {ROOT / old}") == 0
     assert margin("--agent random-belief --start-margin 4") == 4
     capsys.readouterr()
 
