@@ -19,13 +19,15 @@ PPO. GAE(lambda), per-minibatch advantage normalisation, clipped policy and valu
 bonus, orthogonal initialisation, linear learning-rate annealing, global gradient-norm clipping, and
 the approximate KL logged per update (and optionally used for early stopping, ``--target-kl``).
 
-Episode ends. ``terminated`` (success, or the gripper left the image) ends the return; ``truncated``
-(the 32-step horizon, 16 for the drawer, or a simulator error) is by default an artificial cut: the last
-reward is bootstrapped with the value of the final observation, which next-step autoreset returns on
-the done step itself. ``--no-bootstrap-truncation`` scores the horizon as the task's end instead, as
-OpenAI baselines' PPO2 does (the paper's tasks fail there; REPRODUCTION.md has what each choice
-measured). The step *after* a done resets the sub-environment and ignores its action (reward 0), so it
-carries no transition: it is masked out of GAE and of every loss.
+Episode ends. ``terminated`` (success, or the gripper left the image) ends the return. The horizon (32
+steps, 16 for the drawer) ends it too by default: the paper's episode "is terminated if ... the maximum
+time limit is reached", and its success is judged within it, so a time-out is a failure, not a cut. With
+the horizon bootstrapped (``--bootstrap-truncation``, the common reading of a time limit, and the
+setting of every run before 2026-12-25) the critic values a time-out at gamma V(s_T), as much as a late
+success: at the tabletop default its explained variance of the task's return was 0.03
+(``analysis.value_check``), and navigation stayed near Random-Belief for 650k steps. A simulator error
+still truncates, bootstrapped. The step *after* a done resets the sub-environment and ignores its action
+(reward 0), so it carries no transition: it is masked out of GAE and of every loss.
 
 Belief boundary and start. ``--belief-boundary stay`` keeps the filter's own rule for a move off the
 image (the probability stays on the edge: every shipped policy's setting); ``exit`` drops it, so the
@@ -117,8 +119,9 @@ class Args:
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
-    bootstrap_truncation: bool = True
-    """bootstrap the value where an episode is truncated (off: the horizon ends the return; see above)"""
+    bootstrap_truncation: bool = False
+    """bootstrap the value at the horizon, as an artificial cut (off, the default: the horizon ends the
+    return, as the paper's episodes end there; see above)"""
     num_minibatches: int = 4
     """minibatches per epoch"""
     update_epochs: int = 4

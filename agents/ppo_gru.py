@@ -81,8 +81,9 @@ class Args:
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
-    bootstrap_truncation: bool = True
-    """bootstrap the value where an episode is truncated (off: the horizon ends the return)"""
+    bootstrap_truncation: bool = False
+    """bootstrap the value at the horizon, as an artificial cut (off, the default: the horizon ends the
+    return, as ppo_belief.py explains)"""
     num_minibatches: int = 4
     """minibatches per epoch; each holds num_envs // num_minibatches whole environments' sequences"""
     update_epochs: int = 4

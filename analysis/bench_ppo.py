@@ -480,6 +480,8 @@ def ppo_args(task: str, scene: str, seed: int, **overrides):
     """PPO-Belief's ``Args`` for a benchmark block (its defaults unless overridden)."""
     from agents import ppo_belief
 
+    # SB3's PPO bootstraps the value at a time limit: PPO-Belief does the same work here
+    overrides.setdefault("bootstrap_truncation", True)
     return ppo_belief.Args(task=task, scene=scene, seed=seed, device="cpu", progress=False, **overrides)
 
 

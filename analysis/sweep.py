@@ -122,9 +122,9 @@ class Budget:
     start_margin: int = 16
     """tabletop tasks: start square this many pixels inside the image (the envs' default, 16; 0: the
     whole-image variant, on which the committed Tables I-III were run); the drawer has none"""
-    bootstrap_truncation: bool = True
-    """training: bootstrap the value where the horizon truncates an episode (the agents' flag of that name,
-    and its default); --no-bootstrap-truncation scores the horizon as the episode's end"""
+    bootstrap_truncation: bool = False
+    """training: bootstrap the value where the horizon truncates an episode (the agents' flag of that name;
+    off, their default: the horizon ends the return); the whole image's runs were all bootstrapped"""
 
 
 def train_dir(results: Path, agent: str, task: str, seed: int) -> Path:

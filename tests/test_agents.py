@@ -201,7 +201,7 @@ def test_without_bootstrap_truncation_the_horizon_is_scored_like_a_termination()
             rewards, values, torch.tensor([0.6]), as_float(t), as_float(tr), valid, 0.9, 0.95
         )
         assert adv.item() == pytest.approx(expected, abs=1e-6)
-    assert pb.Args().bootstrap_truncation  # the default keeps the horizon an artificial cut
+    assert not pb.Args().bootstrap_truncation  # the default: the horizon ends the return, as the paper's
 
 
 # -- the PPO objective, sample by sample ------------------------------------------------------------

@@ -143,7 +143,8 @@ def test_a_checkpoint_from_before_the_speed_settings_resumes_with_its_own_numeri
         "--total-timesteps 96 --num-envs 2 --num-steps 16 --num-minibatches 2 --checkpoint-every 1 "
         "--eval-every 0 --final-eval-episodes 2 --no-progress --seed 7 --max-steps 6 --no-channels-last"
     ).split()
-    common.extend(["--update-shards", "1"])  # what a checkpoint from before --update-shards ran: one thread
+    # what a checkpoint from before those fields ran: a one-thread update, the horizon bootstrapped
+    common.extend(["--update-shards", "1", "--bootstrap-truncation"])
     module.main([*common, "--output-dir", str(tmp_path / "a")])
     module.main([*common, "--output-dir", str(tmp_path / "b"), "--stop-after-updates", "1"])
     path = tmp_path / "b" / "checkpoint.pt"

@@ -25,8 +25,8 @@ from pathlib import Path
 ARGV = (
     "--task localization --total-timesteps 32 --num-envs 2 --num-steps 8 --num-minibatches 2 "
     "--update-epochs 2 --checkpoint-every 1 --eval-every 1 --eval-episodes 2 --final-eval-episodes 2 "
-    "--max-steps 6 --start-margin 0 --seed 5 --no-progress"
-).split()
+    "--max-steps 6 --start-margin 0 --seed 5 --no-progress --bootstrap-truncation"
+).split()  # recorded when bootstrapping the horizon was the default: pinned to that computation
 AGENTS = ("ppo_belief", "ppo_gru", "ppo_predict")
 TIMINGS = ("charts/SPS",)
 
