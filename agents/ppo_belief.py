@@ -22,12 +22,13 @@ the approximate KL logged per update (and optionally used for early stopping, ``
 Episode ends. ``terminated`` (success, or the gripper left the image) ends the return. The horizon (32
 steps, 16 for the drawer) ends it too by default: the paper's episode "is terminated if ... the maximum
 time limit is reached", and its success is judged within it, so a time-out is a failure, not a cut. With
-the horizon bootstrapped (``--bootstrap-truncation``, the common reading of a time limit, and the
-setting of every run before 2026-12-25) the critic values a time-out at gamma V(s_T), as much as a late
-success: at the tabletop default its explained variance of the task's return was 0.03
-(``analysis.value_check``), and navigation stayed near Random-Belief for 650k steps. A simulator error
-still truncates, bootstrapped. The step *after* a done resets the sub-environment and ignores its action
-(reward 0), so it carries no transition: it is masked out of GAE and of every loss.
+the horizon bootstrapped (``--bootstrap-truncation``, the common reading of a time limit, and the setting
+of every run whose config records it true or not at all) the critic values a time-out at gamma V(s_T),
+as much as a late success: at the tabletop default its explained variance of the task's return was 0.03
+(``analysis.value_check``), and navigation stayed near Random-Belief for 650k steps. (A simulator error's
+truncation is scored the same way.) The step *after* a done resets the
+sub-environment and ignores its action (reward 0), so it carries no transition: it is masked out of GAE and
+of every loss.
 
 Belief boundary and start. ``--belief-boundary stay`` keeps the filter's own rule for a move off the
 image (the probability stays on the edge: every shipped policy's setting); ``exit`` drops it, so the
