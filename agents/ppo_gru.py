@@ -25,7 +25,9 @@ Recurrent PPO details:
   export and the CPU speed settings ``--torch-threads``, ``--update-threads`` and ``--channels-last``
   (for the encoder) from ``agents/common.py``. The agents never import each other.
 * ``--update-shards`` (``agents/shards.py``) splits each minibatch over threads as PPO-Belief does, but
-  by whole sequences: each shard replays its own sub-environments from their initial hidden states.
+  by whole sequences: each shard replays its own sub-environments from their initial hidden states. It is
+  off (1) by default: with two sequences per minibatch, two shards trained slower than one (see
+  ``Args.update_shards``); where the time goes was not measured.
 """
 
 from __future__ import annotations
@@ -124,9 +126,10 @@ class Args:
     """torch intra-op threads outside the PPO update (rollout forwards, evaluation)"""
     update_threads: int = 1
     """torch intra-op threads of each update shard, where no env runs (0: one per usable core)"""
-    update_shards: int = 2
-    """threads the PPO update's minibatches are split over, whole sequences each (``agents/shards.py``;
-    1: one thread, the numerics of runs before this option)"""
+    update_shards: int = 1
+    """threads the PPO update's minibatches are split over, whole sequences each (``agents/shards.py``).
+    1 by default: at 8 envs and 4 minibatches each shard replays one sequence, and 2 shards trained at
+    0.83-0.97x the steps/s of 1 (measured side by side, quiet)"""
     channels_last: bool = True
     """keep the encoder's parameters in channels-last memory layout (as ppo_belief.py)"""
     output_dir: str | None = None
