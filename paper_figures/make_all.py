@@ -746,8 +746,9 @@ def findings(evals, whole_evals, blind, contact) -> list[str]:
         out.append(
             "- **On the whole image our agents stay far below the paper.** PPO-Belief localises in "
             + " / ".join(f"{w[0]:.2f}" for w in whole)
-            + f" (Table I, {WHOLE}); the shipped policy touches anything in {100 * c['share_touched']:.1f} % of "
-            f"uncluttered episodes, localises {100 * c['ends_if_touched']['success']:.1f} % of those and "
+            + f" (Table I, {WHOLE}); its seed 1 (shipped until the default changed) touches anything in "
+            f"{100 * c['share_touched']:.1f} % of uncluttered episodes, localises "
+            f"{100 * c['ends_if_touched']['success']:.1f} % of those and "
             f"{100 * c['ends_if_untouched']['success']:.1f} % of the others."
         )
     scripted = [cell(whole_evals, "scripted", "localization", s) for s in SCENES]
