@@ -343,14 +343,15 @@ def read_curve(run_dir: Path, tag: str = "eval/success") -> dict:
 
 
 def write_curve(run_dir: Path, agent: str, task: str, seed: int) -> dict:
-    from agents.common import read_policy_files
+    from agents.common import LEGACY_DEFAULTS, read_policy_files
     from agents.episodes import write_json_atomic
 
     config, _ = read_policy_files(Path(run_dir) / "policy")
     trained = {k: config["args"].get(k) for k in TRAINING_BUDGET}
     trained["start_margin"] = recorded_margin(config["args"], task)
-    # a policy from before the flag bootstrapped (agents.common.LEGACY_DEFAULTS)
-    trained["bootstrap_truncation"] = config["args"].get("bootstrap_truncation", True)
+    # a policy from before the flag was trained with its legacy setting
+    legacy = LEGACY_DEFAULTS["bootstrap_truncation"]
+    trained["bootstrap_truncation"] = config["args"].get("bootstrap_truncation", legacy)
     curve = {"agent": agent, "task": task, "seed": seed, **trained, **read_curve(run_dir)}
     write_json_atomic(Path(run_dir) / "curve.json", curve)
     return curve
@@ -375,7 +376,7 @@ def job_command(job: Job, results: Path, budget: Budget) -> list[str]:
             "--num-steps", str(budget.num_steps), "--eval-every", str(budget.eval_every),
             "--eval-episodes", str(budget.eval_episodes),
             "--final-eval-episodes", str(budget.final_eval_episodes),
-            "--bootstrap-truncation" if budget.bootstrap_truncation else "--no-bootstrap-truncation",
+            flag("bootstrap_truncation", budget.bootstrap_truncation),
         ] + margin  # fmt: skip
     cmd = [
         py, "-m", "analysis.evaluate", "--agent", job.agent, "--task", job.task, "--scene", job.scene,
